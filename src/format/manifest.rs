@@ -1,0 +1,415 @@
+//! The version manifest (SPEC.md §5): canonical JSON naming every object of a version, its
+//! provenance and its Table-2 statistics. The manifest's own object id is the version id.
+
+use std::collections::BTreeMap;
+
+use serde::{Deserialize, Serialize};
+use serde_json::Value;
+
+use super::id::{ObjectId, ObjectKind, TableKind, VersionId};
+use crate::error::{Error, Result};
+
+/// The format string this crate writes.
+pub const FORMAT: &str = "porepatch/1";
+/// The major format version this reader understands.
+pub const FORMAT_MAJOR: u32 = 1;
+/// Required features this reader implements. A manifest listing any other required feature is
+/// refused (SPEC.md §5.2). Format 1.0 defines none.
+pub const KNOWN_FEATURES: &[&str] = &[];
+/// The patch side length, in pixels, fixed by format 1.
+pub const PATCH_SIZE: usize = 64;
+/// Bytes per patch (64 × 64 u8, row-major).
+pub const PATCH_BYTES: usize = PATCH_SIZE * PATCH_SIZE;
+
+/// A version manifest.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Manifest {
+    /// `porepatch/<major>[.<minor>]`.
+    pub format: String,
+    /// Features a reader must implement to read this version correctly.
+    pub required_features: Vec<String>,
+    /// Dataset name, e.g. `PorePatch`.
+    pub dataset: String,
+    /// Human version label, e.g. `v4`.
+    pub label: String,
+    /// Ids of the versions this one derives from (may be absent from a store).
+    pub parents: Vec<VersionId>,
+    /// Creation time, RFC 3339 UTC with seconds (`SOURCE_DATE_EPOCH` when set).
+    pub created: String,
+    /// How the data was made.
+    pub provenance: Provenance,
+    /// The metadata tables.
+    pub tables: Tables,
+    /// The patch shards, in dataset order: patch index `i` is row `i - start` of the shard whose
+    /// cumulative row range holds `i`.
+    pub shards: Vec<ShardRef>,
+    /// Summary statistics (the columns of the paper's Table 2).
+    pub stats: Stats,
+}
+
+/// Which descriptor generated a version and what it was trained on.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Generator {
+    /// Descriptor name, e.g. `PSIFT` or `Pore-AFSRNet-V3`.
+    pub name: String,
+    /// Architecture, e.g. `handcrafted`, `AFSRNet`.
+    pub architecture: String,
+    /// BLAKE3 (hex) of the weights file; null for handcrafted descriptors.
+    pub weights_blake3: Option<String>,
+    /// The version the descriptor was trained on; null for handcrafted descriptors.
+    pub trained_on: Option<VersionId>,
+}
+
+/// Source data of a version.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Source {
+    /// Source data set, e.g. `NeRSemble`.
+    pub dataset: String,
+    /// Subject ids drawn from it, sorted.
+    pub subjects: Vec<String>,
+}
+
+/// The tool that wrote a version and its options.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Builder {
+    /// Tool name.
+    pub name: String,
+    /// Tool version.
+    pub version: String,
+    /// Every option that influenced the output, by name.
+    pub options: BTreeMap<String, Value>,
+}
+
+/// Provenance of a version (SPEC.md §5.3).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Provenance {
+    /// The generating descriptor.
+    pub generator: Generator,
+    /// Keypoint detector used on the frontal view.
+    pub keypoint_detector: String,
+    /// Anchor threshold in pixels (the paper uses 5).
+    pub anchor_threshold_px: f64,
+    /// Patch side in pixels; 64 in format 1.
+    pub patch_size: u32,
+    /// Source data.
+    pub source: Source,
+    /// Builder and options.
+    pub builder: Builder,
+}
+
+/// A reference to an object: id, kind and raw (uncompressed) size.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ObjectRef {
+    /// Object id.
+    pub id: ObjectId,
+    /// Object kind.
+    pub kind: ObjectKind,
+    /// Raw size in bytes; identical in every store.
+    pub raw_size: u64,
+}
+
+/// A metadata table reference.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct TableRef {
+    /// Object id.
+    pub id: ObjectId,
+    /// Object kind (`table:<name>`).
+    pub kind: ObjectKind,
+    /// Raw size in bytes.
+    pub raw_size: u64,
+    /// Number of rows.
+    pub rows: u64,
+}
+
+/// The four metadata tables.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Tables {
+    /// `table:subjects`.
+    pub subjects: TableRef,
+    /// `table:cameras`.
+    pub cameras: TableRef,
+    /// `table:points`.
+    pub points: TableRef,
+    /// `table:pairs`.
+    pub pairs: TableRef,
+}
+
+impl Tables {
+    /// The reference of one table.
+    pub fn get(&self, kind: TableKind) -> &TableRef {
+        match kind {
+            TableKind::Subjects => &self.subjects,
+            TableKind::Cameras => &self.cameras,
+            TableKind::Points => &self.points,
+            TableKind::Pairs => &self.pairs,
+        }
+    }
+}
+
+/// A patch shard reference.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ShardRef {
+    /// Object id.
+    pub id: ObjectId,
+    /// Always `shard`.
+    pub kind: ObjectKind,
+    /// Raw size in bytes.
+    pub raw_size: u64,
+    /// The subject whose patches it holds.
+    pub subject: String,
+    /// Number of patches (rows).
+    pub rows: u64,
+    /// The first label in the shard.
+    pub first_label: u64,
+    /// Number of distinct labels (labels `first_label .. first_label + labels`).
+    pub labels: u64,
+}
+
+/// Summary statistics: the columns of the paper's Table 2.
+#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Stats {
+    /// Subjects with status `ok`.
+    pub subjects_ok: u64,
+    /// Subjects with status `failed`.
+    pub subjects_failed: u64,
+    /// Keypoint-anchored dense 3D points (= labels).
+    pub dense_points: u64,
+    /// All patches.
+    pub patches_total: u64,
+    /// Patches of `train` subjects.
+    pub patches_train: u64,
+    /// Patches of `test` subjects.
+    pub patches_test: u64,
+    /// Patches of `holdout` subjects.
+    pub patches_holdout: u64,
+}
+
+impl Manifest {
+    /// Every object the manifest references (tables first, then shards), excluding itself.
+    pub fn objects(&self) -> Vec<ObjectRef> {
+        let tables = TableKind::ALL.into_iter().map(|k| {
+            let t = self.tables.get(k);
+            ObjectRef {
+                id: t.id,
+                kind: t.kind,
+                raw_size: t.raw_size,
+            }
+        });
+        let shards = self.shards.iter().map(|s| ObjectRef {
+            id: s.id,
+            kind: s.kind,
+            raw_size: s.raw_size,
+        });
+        tables.chain(shards).collect()
+    }
+
+    /// The canonical JSON bytes of this manifest (SPEC.md §5.1): object keys sorted by code
+    /// point, no insignificant whitespace, UTF-8.
+    pub fn to_canonical_json(&self) -> Result<Vec<u8>> {
+        let value = serde_json::to_value(self)
+            .map_err(|e| Error::input("manifest", "<unserializable>", e.to_string()))?;
+        let mut out = Vec::new();
+        write_canonical(&value, &mut out);
+        Ok(out)
+    }
+
+    /// Parses and validates manifest bytes read from object `id` (SPEC.md §5.2).
+    pub fn from_json(id: &str, bytes: &[u8]) -> Result<Self> {
+        let value: Value = serde_json::from_slice(bytes).map_err(|e| Error::InvalidManifest {
+            id: id.to_string(),
+            reason: format!("not valid JSON: {e}"),
+        })?;
+        // Format and feature checks come first so that a newer manifest whose other fields no
+        // longer match this reader's schema is reported as "newer", not as "malformed".
+        check_format(id, &value)?;
+        let manifest: Manifest =
+            serde_json::from_value(value).map_err(|e| Error::InvalidManifest {
+                id: id.to_string(),
+                reason: e.to_string(),
+            })?;
+        manifest.validate(id)?;
+        Ok(manifest)
+    }
+
+    /// Checks the invariants a reader relies on (SPEC.md §5.4).
+    pub fn validate(&self, id: &str) -> Result<()> {
+        let bad = |reason: String| Error::InvalidManifest {
+            id: id.to_string(),
+            reason,
+        };
+        if self.provenance.patch_size as usize != PATCH_SIZE {
+            return Err(bad(format!(
+                "provenance.patch_size = {}: format 1 requires {PATCH_SIZE}",
+                self.provenance.patch_size
+            )));
+        }
+        for kind in TableKind::ALL {
+            let t = self.tables.get(kind);
+            if t.kind != ObjectKind::Table(kind) {
+                return Err(bad(format!(
+                    "tables.{}.kind = {:?}: must be \"{}\"",
+                    kind.name(),
+                    t.kind.as_str(),
+                    ObjectKind::Table(kind)
+                )));
+            }
+        }
+        let mut next_label = 0u64;
+        let mut rows = 0u64;
+        let mut previous_subject: Option<&str> = None;
+        for (i, s) in self.shards.iter().enumerate() {
+            if s.kind != ObjectKind::Shard {
+                return Err(bad(format!("shards[{i}].kind = {:?}: must be \"shard\"", s.kind.as_str())));
+            }
+            if s.first_label != next_label {
+                return Err(bad(format!(
+                    "shards[{i}].first_label = {}: labels must continue from the previous shard ({next_label})",
+                    s.first_label
+                )));
+            }
+            if s.labels == 0 || s.rows < s.labels {
+                return Err(bad(format!(
+                    "shards[{i}] has {} rows for {} labels: every shard holds at least one label and every label at least one patch",
+                    s.rows, s.labels
+                )));
+            }
+            if previous_subject.is_some_and(|p| p > s.subject.as_str()) {
+                return Err(bad(format!(
+                    "shards[{i}].subject = {:?}: shards must be ordered by subject id",
+                    s.subject
+                )));
+            }
+            previous_subject = Some(&s.subject);
+            next_label += s.labels;
+            rows += s.rows;
+        }
+        if rows > u64::from(u32::MAX) || next_label > u64::from(u32::MAX) {
+            return Err(bad(format!(
+                "{rows} patches / {next_label} labels: format 1 indexes patches and labels with u32"
+            )));
+        }
+        let st = &self.stats;
+        if st.patches_total != rows {
+            return Err(bad(format!(
+                "stats.patches_total = {}: shards hold {rows} rows",
+                st.patches_total
+            )));
+        }
+        if st.patches_train + st.patches_test + st.patches_holdout != rows {
+            return Err(bad(format!(
+                "stats.patches_train + patches_test + patches_holdout = {}: shards hold {rows} rows",
+                st.patches_train + st.patches_test + st.patches_holdout
+            )));
+        }
+        if st.dense_points != next_label || self.tables.points.rows != next_label {
+            return Err(bad(format!(
+                "stats.dense_points = {}, tables.points.rows = {}: shards hold {next_label} labels",
+                st.dense_points, self.tables.points.rows
+            )));
+        }
+        if self.tables.subjects.rows != st.subjects_ok + st.subjects_failed {
+            return Err(bad(format!(
+                "tables.subjects.rows = {}: stats count {} subjects",
+                self.tables.subjects.rows,
+                st.subjects_ok + st.subjects_failed
+            )));
+        }
+        Ok(())
+    }
+}
+
+/// Refuses newer major formats and unknown required features before anything else is read.
+fn check_format(id: &str, value: &Value) -> Result<()> {
+    let format = value
+        .get("format")
+        .and_then(Value::as_str)
+        .ok_or_else(|| Error::InvalidManifest {
+            id: id.to_string(),
+            reason: "missing string field \"format\"".into(),
+        })?;
+    let version = format.strip_prefix("porepatch/").ok_or_else(|| Error::InvalidManifest {
+        id: id.to_string(),
+        reason: format!("format = {format:?}: must start with \"porepatch/\""),
+    })?;
+    let major_text = version.split('.').next().unwrap_or(version);
+    let major: u32 = major_text.parse().map_err(|_| Error::InvalidManifest {
+        id: id.to_string(),
+        reason: format!("format = {format:?}: must be porepatch/<major>[.<minor>]"),
+    })?;
+    if major != FORMAT_MAJOR {
+        return Err(Error::UnsupportedFormat {
+            id: id.to_string(),
+            found: format.to_string(),
+        });
+    }
+    if let Some(features) = value.get("required_features").and_then(Value::as_array) {
+        for f in features {
+            let name = f.as_str().unwrap_or("<non-string>");
+            if !KNOWN_FEATURES.contains(&name) {
+                return Err(Error::UnknownFeature {
+                    id: id.to_string(),
+                    feature: name.to_string(),
+                    known: if KNOWN_FEATURES.is_empty() {
+                        "none".into()
+                    } else {
+                        KNOWN_FEATURES.join(", ")
+                    },
+                });
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Writes `value` as canonical JSON: keys sorted by code point whatever serde_json's map type
+/// is (a dependency enabling `preserve_order` must not change version ids), no whitespace.
+fn write_canonical(value: &Value, out: &mut Vec<u8>) {
+    match value {
+        Value::Object(map) => {
+            let mut keys: Vec<&String> = map.keys().collect();
+            keys.sort();
+            out.push(b'{');
+            for (i, k) in keys.into_iter().enumerate() {
+                if i > 0 {
+                    out.push(b',');
+                }
+                write_scalar(&Value::String(k.clone()), out);
+                out.push(b':');
+                write_canonical(&map[k], out);
+            }
+            out.push(b'}');
+        }
+        Value::Array(items) => {
+            out.push(b'[');
+            for (i, v) in items.iter().enumerate() {
+                if i > 0 {
+                    out.push(b',');
+                }
+                write_canonical(v, out);
+            }
+            out.push(b']');
+        }
+        scalar => write_scalar(scalar, out),
+    }
+}
+
+fn write_scalar(value: &Value, out: &mut Vec<u8>) {
+    // Invariant: serializing a scalar Value into a Vec cannot fail.
+    serde_json::to_writer(&mut *out, value).expect("scalar JSON serialization is infallible");
+}
+
+/// The creation timestamp to record: `SOURCE_DATE_EPOCH` when set (reproducible builds), else
+/// the current time, as RFC 3339 UTC with seconds.
+pub fn created_now() -> Result<String> {
+    let secs = match std::env::var("SOURCE_DATE_EPOCH") {
+        Ok(text) => text.trim().parse::<u64>().map_err(|_| {
+            Error::input("SOURCE_DATE_EPOCH", &text, "must be a non-negative integer (seconds since 1970)")
+        })?,
+        Err(_) => std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_secs())
+            .unwrap_or(0),
+    };
+    let time = std::time::UNIX_EPOCH + std::time::Duration::from_secs(secs);
+    Ok(humantime::format_rfc3339_seconds(time).to_string())
+}

@@ -1,0 +1,45 @@
+//! # porepatch
+//!
+//! Reference implementation of the PorePatch dataset format: millions of 64×64 grayscale patches
+//! of facial skin at pore scale, each tied to a 3D point of a multi-view reconstruction.
+//!
+//! Data flows through the modules in this order:
+//!
+//! ```text
+//! SubjectInput ──► writer::VersionWriter ──► store::Store ──► load::Dataset ──► gather / views
+//!  (builder)        stage, order, shard       objects + refs    mmap + CSR index   (training)
+//!                   tables, manifest          (format::*)
+//! ```
+//!
+//! ```no_run
+//! use porepatch::{Dataset, Normalize, Store};
+//!
+//! let store = Store::open("demo-store")?;
+//! let ds = Dataset::open(&store, "demo")?;
+//! let label = ds.label_of(0)?;
+//! let views = ds.patches_of(label)?;          // all patches of one 3D point
+//! let first: &[u8; 4096] = ds.patch(views[0] as usize)?; // zero-copy from the mmap
+//! let mut batch = vec![0f32; views.len() * 32 * 32];
+//! ds.gather_f32(views, 32, Normalize::PerPatch, &mut batch)?;
+//! # let _ = first;
+//! # Ok::<(), porepatch::Error>(())
+//! ```
+//!
+//! The on-disk format is specified normatively in `SPEC.md`.
+
+#![warn(missing_docs)]
+
+pub mod error;
+pub mod format;
+pub mod load;
+pub mod procedural;
+pub mod progress;
+pub mod store;
+pub mod writer;
+
+pub use error::{Error, Result};
+pub use format::{Manifest, ObjectId, VersionId};
+pub use load::{Dataset, Normalize, OpenOptions, View};
+pub use progress::{NoProgress, Progress};
+pub use store::{Encoding, RefExpect, Store};
+pub use writer::{CommitOptions, PairSource, SubjectInput, VersionWriter};

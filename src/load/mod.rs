@@ -1,0 +1,373 @@
+//! Reading a version: [`Dataset`] opens a manifest and its metadata tables (never pixels),
+//! builds the label → patches index, and memory-maps shards on first use.
+
+pub mod gather;
+mod view;
+
+use std::fs::File;
+use std::ops::Range;
+use std::ptr::NonNull;
+use std::sync::{Arc, OnceLock};
+
+use arrow_array::types::UInt32Type;
+use arrow_buffer::Buffer;
+
+pub use gather::Normalize;
+pub use view::View;
+
+use crate::error::{Error, Result};
+use crate::format::manifest::{Manifest, ObjectRef};
+use crate::format::shard::{decode_shard, ShardColumns};
+use crate::format::tables::{read_parquet, TableData};
+use crate::format::{
+    CameraRow, ObjectKind, PairRow, PatchMeta, PointRow, Split, SubjectRow, SubjectStatus,
+    TableKind, VersionId, PATCH_BYTES,
+};
+use crate::store::Store;
+
+/// How to open a dataset.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct OpenOptions {
+    /// Hash every shard in full when it is first mapped (default: size, footer and row checks
+    /// only; `porepatch verify` re-hashes the whole store).
+    pub verify_shards: bool,
+}
+
+/// One open version. `Send + Sync`: loader threads share one `Dataset`.
+pub struct Dataset {
+    store: Store,
+    id: VersionId,
+    manifest: Manifest,
+    subjects: Vec<SubjectRow>,
+    /// Cumulative rows: shard `s` holds patches `shard_starts[s] .. shard_starts[s + 1]`.
+    shard_starts: Vec<u64>,
+    /// Lazily mapped shards.
+    shards: Vec<OnceLock<ShardColumns>>,
+    /// CSR: label `l` owns `order[label_offsets[l] .. label_offsets[l + 1]]`.
+    label_offsets: Vec<u32>,
+    order: Vec<u32>,
+    /// Patch range of each subject (in `subjects` order; empty for failed subjects).
+    subject_patches: Vec<Range<u32>>,
+    options: OpenOptions,
+}
+
+impl std::fmt::Debug for Dataset {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Dataset")
+            .field("id", &self.id)
+            .field("label", &self.manifest.label)
+            .field("patches", &self.len())
+            .finish()
+    }
+}
+
+fn table(store: &Store, manifest: &Manifest, kind: TableKind, columns: Option<&[&str]>) -> Result<TableData> {
+    let t = manifest.tables.get(kind);
+    let bytes = store.get(&t.id, t.kind, Some(t.raw_size), t.raw_size)?;
+    let data = read_parquet(&t.id.to_hex(), kind, bytes, columns)?;
+    if data.rows() as u64 != t.rows {
+        return Err(Error::InvalidTable {
+            id: t.id.to_hex(),
+            kind: t.kind.to_string(),
+            reason: format!("{} rows, manifest declares {}", data.rows(), t.rows),
+        });
+    }
+    Ok(data)
+}
+
+impl Dataset {
+    /// Opens the version a ref (or full version id) names.
+    pub fn open(store: &Store, name_or_id: &str) -> Result<Self> {
+        Self::open_with(store, name_or_id, OpenOptions::default())
+    }
+
+    /// Opens with options.
+    pub fn open_with(store: &Store, name_or_id: &str, options: OpenOptions) -> Result<Self> {
+        let id = store.resolve(name_or_id)?;
+        let manifest = store.manifest(&id)?;
+        let subjects = table(store, &manifest, TableKind::Subjects, None)?.subjects()?;
+        let points = table(store, &manifest, TableKind::Points, Some(&["label", "n_views"]))?;
+        let labels = points.primitive::<UInt32Type>("label")?;
+        let n_views = points.primitive::<UInt32Type>("n_views")?;
+        let points_ref = &manifest.tables.points;
+        let bad_points = |reason: String| Error::InvalidTable {
+            id: points_ref.id.to_hex(),
+            kind: points_ref.kind.to_string(),
+            reason,
+        };
+        let mut label_offsets = Vec::with_capacity(labels.len() + 1);
+        label_offsets.push(0u32);
+        let mut total = 0u64;
+        for (row, (&label, &n)) in labels.iter().zip(&n_views).enumerate() {
+            if label as usize != row {
+                return Err(bad_points(format!("row {row} has label {label}: labels must equal row numbers")));
+            }
+            if n == 0 {
+                return Err(bad_points(format!("label {label} has n_views = 0")));
+            }
+            total += u64::from(n);
+            if total > u64::from(u32::MAX) {
+                return Err(bad_points("more than 2^32-1 patches".into()));
+            }
+            label_offsets.push(total as u32);
+        }
+        let mut shard_starts = Vec::with_capacity(manifest.shards.len() + 1);
+        shard_starts.push(0u64);
+        for (i, s) in manifest.shards.iter().enumerate() {
+            let start = *shard_starts.last().unwrap_or(&0);
+            let (l0, l1) = (s.first_label as usize, (s.first_label + s.labels) as usize);
+            let expect = u64::from(label_offsets[l1]) - u64::from(label_offsets[l0]);
+            if expect != s.rows || u64::from(label_offsets[l0]) != start {
+                return Err(bad_points(format!(
+                    "n_views of labels {l0}..{l1} sum to {expect} from patch {}, manifest shards[{i}] holds {} rows from patch {start}",
+                    label_offsets[l0], s.rows
+                )));
+            }
+            shard_starts.push(start + s.rows);
+        }
+        let subject_patches = subject_ranges(&manifest, &subjects)?;
+        let shards = (0..manifest.shards.len()).map(|_| OnceLock::new()).collect();
+        let order = (0..total as u32).collect();
+        Ok(Dataset {
+            store: store.clone(),
+            id,
+            manifest,
+            subjects,
+            shard_starts,
+            shards,
+            label_offsets,
+            order,
+            subject_patches,
+            options,
+        })
+    }
+
+    /// The version id.
+    pub fn id(&self) -> VersionId {
+        self.id
+    }
+
+    /// The manifest.
+    pub fn manifest(&self) -> &Manifest {
+        &self.manifest
+    }
+
+    /// The subjects table.
+    pub fn subjects(&self) -> &[SubjectRow] {
+        &self.subjects
+    }
+
+    /// Number of patches.
+    pub fn len(&self) -> usize {
+        self.order.len()
+    }
+
+    /// True when the version has no patches.
+    pub fn is_empty(&self) -> bool {
+        self.order.is_empty()
+    }
+
+    /// Number of labels (3D points).
+    pub fn num_labels(&self) -> usize {
+        self.label_offsets.len() - 1
+    }
+
+    /// Heap bytes held by the index (CSR, shard table, subject ranges): ≤ 20 bytes per patch.
+    pub fn index_bytes(&self) -> usize {
+        self.order.capacity() * 4
+            + self.label_offsets.capacity() * 4
+            + self.shard_starts.capacity() * 8
+            + self.shards.capacity() * std::mem::size_of::<OnceLock<ShardColumns>>()
+            + self.subject_patches.capacity() * std::mem::size_of::<Range<u32>>()
+    }
+
+    fn check_index(&self, index: usize) -> Result<()> {
+        if index < self.len() {
+            Ok(())
+        } else {
+            Err(Error::IndexOutOfRange { index: index as u64, len: self.len() as u64 })
+        }
+    }
+
+    /// The shard holding patch `index` (checked) and the row within it.
+    fn locate(&self, index: usize) -> Result<(&ShardColumns, usize)> {
+        self.check_index(index)?;
+        let i = index as u64;
+        // shard_starts is sorted; the shard is the last start ≤ i.
+        let s = self.shard_starts.partition_point(|&start| start <= i) - 1;
+        let shard = self.shard(s)?;
+        Ok((shard, (i - self.shard_starts[s]) as usize))
+    }
+
+    /// Maps shard `s` on first use: size and Arrow footer checked, rows checked against the index.
+    fn shard(&self, s: usize) -> Result<&ShardColumns> {
+        if let Some(columns) = self.shards[s].get() {
+            return Ok(columns);
+        }
+        let mapped = self.map_shard(s)?;
+        // A racing thread may have mapped it first; either copy is equivalent.
+        let _ = self.shards[s].set(mapped);
+        Ok(self.shards[s].get().expect("set above or by a racing thread"))
+    }
+
+    fn map_shard(&self, s: usize) -> Result<ShardColumns> {
+        let r = &self.manifest.shards[s];
+        let obj = ObjectRef { id: r.id, kind: ObjectKind::Shard, raw_size: r.raw_size };
+        let path = self.store.raw_file(&obj, self.options.verify_shards)?;
+        let file = File::open(&path).map_err(|e| Error::io(&path, e))?;
+        // SAFETY: objects are immutable once published (written to a temp file, then renamed),
+        // and this crate never writes to an object path again except to replace a damaged file
+        // by rename, which leaves this mapping's inode untouched. A third party truncating the
+        // file would be outside the format's contract (SPEC.md §2.4).
+        let mmap = unsafe { memmap2::Mmap::map(&file) }.map_err(|e| Error::io(&path, e))?;
+        if mmap.len() as u64 != r.raw_size {
+            return Err(Error::SizeMismatch { id: r.id.to_hex(), kind: "shard".into(), expected: r.raw_size, actual: mmap.len() as u64 });
+        }
+        let len = mmap.len();
+        let ptr = NonNull::new(mmap.as_ptr() as *mut u8).ok_or_else(|| Error::InvalidShard { id: r.id.to_hex(), reason: "empty mapping".into() })?;
+        // SAFETY: `ptr` points at `len` readable bytes owned by `mmap`, which the Buffer keeps
+        // alive (Arc) for as long as any slice of it exists; the bytes are never written.
+        let buffer = unsafe { Buffer::from_custom_allocation(ptr, len, Arc::new(mmap)) };
+        let columns = decode_shard(&r.id.to_hex(), buffer, r.rows, r.first_label, r.labels)?;
+        // Rows must agree with the CSR built from the points table.
+        let base = self.shard_starts[s] as usize;
+        for row in 0..columns.len() {
+            let label = columns.labels.value(row) as usize;
+            let g = (base + row) as u32;
+            if g < self.label_offsets[label] || g >= self.label_offsets[label + 1] {
+                return Err(Error::InvalidShard {
+                    id: r.id.to_hex(),
+                    reason: format!("row {row} has label {label}, but the points table places patch {g} outside that label"),
+                });
+            }
+        }
+        Ok(columns)
+    }
+
+    /// The pixels of patch `index`, borrowed from the memory map (no copy).
+    #[inline]
+    pub fn patch(&self, index: usize) -> Result<&[u8; PATCH_BYTES]> {
+        let (shard, row) = self.locate(index)?;
+        Ok(shard.pixels_of(row))
+    }
+
+    /// The metadata of patch `index`.
+    pub fn meta(&self, index: usize) -> Result<PatchMeta> {
+        let (shard, row) = self.locate(index)?;
+        Ok(shard.meta_of(row))
+    }
+
+    /// The label of patch `index` (from the index; maps nothing).
+    pub fn label_of(&self, index: usize) -> Result<u32> {
+        self.check_index(index)?;
+        let i = index as u32;
+        Ok((self.label_offsets.partition_point(|&o| o <= i) - 1) as u32)
+    }
+
+    /// The patches of `label`, contiguous, in (image_id) order.
+    pub fn patches_of(&self, label: u32) -> Result<&[u32]> {
+        let l = label as usize;
+        if l >= self.num_labels() {
+            return Err(Error::IndexOutOfRange { index: u64::from(label), len: self.num_labels() as u64 });
+        }
+        Ok(&self.order[self.label_offsets[l] as usize..self.label_offsets[l + 1] as usize])
+    }
+
+    /// The pixel bytes of shard `s` in row order (for sequential scans).
+    pub fn shard_pixels(&self, s: usize) -> Result<&[u8]> {
+        if s >= self.shards.len() {
+            return Err(Error::IndexOutOfRange { index: s as u64, len: self.shards.len() as u64 });
+        }
+        Ok(self.shard(s)?.pixel_data())
+    }
+
+    /// Number of shards.
+    pub fn num_shards(&self) -> usize {
+        self.shards.len()
+    }
+
+    /// All patches as a view.
+    pub fn all(&self) -> View<'_> {
+        View::new(self, vec![0..self.len() as u32])
+    }
+
+    /// The patches of the subjects in `split`.
+    pub fn split(&self, split: Split) -> View<'_> {
+        let ranges = self
+            .subjects
+            .iter()
+            .zip(&self.subject_patches)
+            .filter(|(s, r)| s.split == split && !r.is_empty())
+            .map(|(_, r)| r.clone())
+            .collect();
+        View::new(self, ranges)
+    }
+
+    /// The training split.
+    pub fn train(&self) -> View<'_> {
+        self.split(Split::Train)
+    }
+
+    /// The test split.
+    pub fn test(&self) -> View<'_> {
+        self.split(Split::Test)
+    }
+
+    /// The patches of one subject, if it exists.
+    pub fn subject(&self, id: &str) -> Option<View<'_>> {
+        let i = self.subjects.iter().position(|s| s.id == id)?;
+        Some(View::new(self, vec![self.subject_patches[i].clone()]))
+    }
+
+    fn read_table(&self, kind: TableKind) -> Result<TableData> {
+        table(&self.store, &self.manifest, kind, None)
+    }
+
+    /// The points table (one row per label).
+    pub fn points(&self) -> Result<Vec<PointRow>> {
+        self.read_table(TableKind::Points)?.points()
+    }
+
+    /// The cameras table.
+    pub fn cameras(&self) -> Result<Vec<CameraRow>> {
+        self.read_table(TableKind::Cameras)?.cameras()
+    }
+
+    /// The verification pairs, checked against the dataset size.
+    pub fn pairs(&self) -> Result<Vec<PairRow>> {
+        let pairs = self.read_table(TableKind::Pairs)?.pairs()?;
+        for p in &pairs {
+            let worst = p.patch_a.max(p.patch_b) as usize;
+            self.check_index(worst)?;
+        }
+        Ok(pairs)
+    }
+}
+
+/// Patch ranges per subject, checked against the subjects table.
+fn subject_ranges(manifest: &Manifest, subjects: &[SubjectRow]) -> Result<Vec<Range<u32>>> {
+    let t = &manifest.tables.subjects;
+    let bad = |reason: String| Error::InvalidTable { id: t.id.to_hex(), kind: t.kind.to_string(), reason };
+    let mut out = Vec::with_capacity(subjects.len());
+    let mut shard = 0usize;
+    let mut start = 0u64;
+    for (i, row) in subjects.iter().enumerate() {
+        if i > 0 && subjects[i - 1].id >= row.id {
+            return Err(bad(format!("row {i}: subject {:?} out of order (rows are sorted by id, unique)", row.id)));
+        }
+        let mut rows = 0u64;
+        while shard < manifest.shards.len() && manifest.shards[shard].subject == row.id {
+            rows += manifest.shards[shard].rows;
+            shard += 1;
+        }
+        if rows != row.n_patches || (row.status == SubjectStatus::Failed && rows != 0) {
+            return Err(bad(format!("subject {:?} ({:?}) declares {} patches, its shards hold {rows}", row.id, row.status, row.n_patches)));
+        }
+        out.push(start as u32..(start + rows) as u32);
+        start += rows;
+    }
+    if shard != manifest.shards.len() {
+        return Err(bad(format!("manifest shard {shard} names subject {:?}, not in the subjects table", manifest.shards[shard].subject)));
+    }
+    Ok(out)
+}

@@ -1,0 +1,566 @@
+//! The content-addressed object store (SPEC.md §2): objects under `objects/<2 hex>/<62 hex>`,
+//! refs under `refs/<name>`, every write crash-safe.
+//!
+//! A store directory looks like this:
+//!
+//! ```text
+//! STORE/
+//!   porepatch-store.json    {"encoding":"raw"|"zstd","format":"porepatch-store/1"}
+//!   objects/ab/cdef…        one file per object, raw bytes or one zstd frame
+//!   refs/<name>             a version id (64 hex + "\n")
+//!   cache/ab/cdef…          materialized raw copies of zstd objects (zstd stores only)
+//!   tmp/                    temp files; anything here is incomplete and ignored by readers
+//!   lock                    advisory lock: writers share it, gc takes it exclusively
+//! ```
+
+mod fsutil;
+mod maintenance;
+
+use std::fs::{self, File};
+use std::io::{BufWriter, Read, Write};
+use std::path::{Path, PathBuf};
+
+pub use maintenance::{GcReport, Problem, VerifyReport};
+
+use crate::error::{Error, Result};
+use crate::format::manifest::Manifest;
+use crate::format::{ObjectId, ObjectKind, VersionId};
+use crate::format::manifest::ObjectRef;
+pub(crate) use fsutil::{create_new as create_file, is_not_found, temp_path};
+
+/// The store-format string written to `porepatch-store.json`.
+pub const STORE_FORMAT: &str = "porepatch-store/1";
+/// Largest manifest a reader accepts (decompression and allocation guard).
+pub const MAX_MANIFEST_BYTES: u64 = 64 << 20;
+const CONFIG_FILE: &str = "porepatch-store.json";
+
+/// How a store keeps object bytes. A property of the store, never of a version: the same
+/// version has the same object ids and raw sizes in every store.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Encoding {
+    /// Objects stored as their raw bytes; shards are memory-mapped in place.
+    Raw,
+    /// Objects stored as one zstd frame each; shards are materialized once into `cache/`.
+    Zstd,
+}
+
+impl Encoding {
+    /// `raw` or `zstd`.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Encoding::Raw => "raw",
+            Encoding::Zstd => "zstd",
+        }
+    }
+
+    /// Parses `raw` or `zstd`.
+    pub fn parse(text: &str) -> Option<Self> {
+        match text {
+            "raw" => Some(Encoding::Raw),
+            "zstd" => Some(Encoding::Zstd),
+            _ => None,
+        }
+    }
+}
+
+/// What a ref must hold for an update to go ahead (compare-and-swap).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum RefExpect {
+    /// Overwrite whatever is there.
+    Any,
+    /// The ref must not exist yet.
+    Absent,
+    /// The ref must currently hold this version.
+    Is(VersionId),
+}
+
+/// A PorePatch store on the local file system.
+#[derive(Debug, Clone)]
+pub struct Store {
+    root: PathBuf,
+    encoding: Encoding,
+}
+
+/// Checks a ref name: 1–128 characters of `A–Z a–z 0–9 . _ -`, not starting with `.` or `-`.
+pub fn check_ref_name(name: &str) -> Result<()> {
+    let ok_char = |c: char| c.is_ascii_alphanumeric() || matches!(c, '.' | '_' | '-');
+    let ok = !name.is_empty()
+        && name.len() <= 128
+        && name.chars().all(ok_char)
+        && !name.starts_with('.')
+        && !name.starts_with('-');
+    if ok {
+        Ok(())
+    } else {
+        Err(Error::InvalidName {
+            what: "ref name",
+            value: name.chars().take(200).collect(),
+            rule: "1-128 characters of A-Z a-z 0-9 . _ -, not starting with '.' or '-'",
+        })
+    }
+}
+
+impl Store {
+    /// Creates a store at `path` (the directory may exist but must not hold another store with a
+    /// different encoding). Re-creating an existing store with the same encoding opens it.
+    pub fn create(path: impl AsRef<Path>, encoding: Encoding) -> Result<Store> {
+        let root = path.as_ref().to_path_buf();
+        if root.join(CONFIG_FILE).exists() {
+            let store = Store::open(&root)?;
+            if store.encoding != encoding {
+                return Err(Error::InvalidStore {
+                    path: root,
+                    reason: format!(
+                        "already a store with encoding {:?}, asked for {:?}",
+                        store.encoding.as_str(),
+                        encoding.as_str()
+                    ),
+                });
+            }
+            return Ok(store);
+        }
+        for dir in ["objects", "refs", "tmp", "cache"] {
+            let d = root.join(dir);
+            fs::create_dir_all(&d).map_err(|e| Error::io(&d, e))?;
+        }
+        let config = format!(
+            "{{\"encoding\":\"{}\",\"format\":\"{STORE_FORMAT}\"}}\n",
+            encoding.as_str()
+        );
+        fsutil::write_atomic(&root.join("tmp"), &root.join(CONFIG_FILE), config.as_bytes())?;
+        Ok(Store { root, encoding })
+    }
+
+    /// Opens an existing store: a directory path or a `file://` URL. Remote URLs (`s3://`,
+    /// `gs://`, `az://`, `http(s)://`) are refused with a clear error until the remote backend
+    /// lands.
+    pub fn open(path_or_url: impl AsRef<Path>) -> Result<Store> {
+        let given = path_or_url.as_ref();
+        let text = given.to_string_lossy();
+        let root = if let Some(rest) = text.strip_prefix("file://") {
+            PathBuf::from(rest)
+        } else if let Some((scheme, _)) = text.split_once("://") {
+            return Err(Error::InvalidStore {
+                path: given.to_path_buf(),
+                reason: format!("{scheme}:// stores are not supported by this build; use a local path or file:// URL"),
+            });
+        } else {
+            given.to_path_buf()
+        };
+        let config_path = root.join(CONFIG_FILE);
+        let bytes = fs::read(&config_path).map_err(|e| {
+            if is_not_found(&e) {
+                Error::InvalidStore {
+                    path: root.clone(),
+                    reason: format!("{CONFIG_FILE} not found (create the store first)"),
+                }
+            } else {
+                Error::io(&config_path, e)
+            }
+        })?;
+        let value: serde_json::Value = serde_json::from_slice(&bytes).map_err(|e| Error::InvalidStore {
+            path: root.clone(),
+            reason: format!("{CONFIG_FILE}: {e}"),
+        })?;
+        let format = value.get("format").and_then(|v| v.as_str()).unwrap_or("");
+        if format != STORE_FORMAT {
+            return Err(Error::InvalidStore {
+                path: root,
+                reason: format!("{CONFIG_FILE}: format {format:?}, this reader supports {STORE_FORMAT:?}"),
+            });
+        }
+        let enc_text = value.get("encoding").and_then(|v| v.as_str()).unwrap_or("");
+        let encoding = Encoding::parse(enc_text).ok_or_else(|| Error::InvalidStore {
+            path: root.clone(),
+            reason: format!("{CONFIG_FILE}: encoding {enc_text:?} is not raw|zstd"),
+        })?;
+        Ok(Store { root, encoding })
+    }
+
+    /// Opens the store at `path`, creating a raw store there if none exists.
+    pub fn open_or_create(path: impl AsRef<Path>) -> Result<Store> {
+        if path.as_ref().join(CONFIG_FILE).exists() {
+            Store::open(path)
+        } else {
+            Store::create(path, Encoding::Raw)
+        }
+    }
+
+    /// The store's root directory.
+    pub fn root(&self) -> &Path {
+        &self.root
+    }
+
+    /// How objects are kept.
+    pub fn encoding(&self) -> Encoding {
+        self.encoding
+    }
+
+    pub(crate) fn tmp_dir(&self) -> PathBuf {
+        self.root.join("tmp")
+    }
+
+    /// Where object `id` lives (whether or not it exists).
+    pub fn object_path(&self, id: &ObjectId) -> PathBuf {
+        let hex = id.to_hex();
+        self.root.join("objects").join(&hex[..2]).join(&hex[2..])
+    }
+
+    fn cache_path(&self, id: &ObjectId) -> PathBuf {
+        let hex = id.to_hex();
+        self.root.join("cache").join(&hex[..2]).join(&hex[2..])
+    }
+
+    /// True if the store holds object `id`.
+    pub fn contains(&self, id: &ObjectId) -> bool {
+        self.object_path(id).is_file()
+    }
+
+    /// Takes the store lock shared (writers) or exclusive (gc). Released when the file drops.
+    pub(crate) fn lock(&self, exclusive: bool) -> Result<File> {
+        let path = self.root.join("lock");
+        let file = fsutil::lock_file(&path)?;
+        let result = if exclusive { file.try_lock() } else { file.try_lock_shared() };
+        match result {
+            Ok(()) => Ok(file),
+            Err(std::fs::TryLockError::WouldBlock) => Err(Error::StoreBusy {
+                path: self.root.clone(),
+                reason: if exclusive {
+                    "a writer is active (gc needs the store to itself)".into()
+                } else {
+                    "gc is running".into()
+                },
+            }),
+            Err(std::fs::TryLockError::Error(e)) => Err(Error::io(path, e)),
+        }
+    }
+
+    /// Stores `bytes` as an object of `kind`. Re-putting an existing object is a no-op.
+    pub fn put(&self, kind: ObjectKind, bytes: &[u8]) -> Result<ObjectRef> {
+        self.put_with(kind, &mut |w: &mut dyn Write| {
+            w.write_all(bytes).map_err(|e| Error::io("<object stream>", e))
+        })
+    }
+
+    /// Stores the bytes `write` produces, streamed to a temp file (hashed on the way, compressed
+    /// in a zstd store), then renamed into place once complete and synced.
+    pub fn put_with(
+        &self,
+        kind: ObjectKind,
+        write: &mut dyn FnMut(&mut dyn Write) -> Result<()>,
+    ) -> Result<ObjectRef> {
+        let temp = temp_path(&self.tmp_dir(), "obj");
+        let result = self.write_temp_object(&temp, write);
+        let (hash, raw_size) = match result {
+            Ok(v) => v,
+            Err(e) => {
+                let _ = fs::remove_file(&temp);
+                return Err(e);
+            }
+        };
+        let id = ObjectId::from_hash(hash);
+        let target = self.object_path(&id);
+        let already = match (self.encoding, fs::metadata(&target)) {
+            // A raw object of the wrong size is damaged: replace it with the good bytes.
+            (Encoding::Raw, Ok(m)) => m.len() == raw_size,
+            (Encoding::Zstd, Ok(_)) => true,
+            (_, Err(_)) => false,
+        };
+        if already {
+            let _ = fs::remove_file(&temp);
+        } else {
+            fsutil::publish(&temp, &target)?;
+        }
+        Ok(ObjectRef { id, kind, raw_size })
+    }
+
+    fn write_temp_object(
+        &self,
+        temp: &Path,
+        write: &mut dyn FnMut(&mut dyn Write) -> Result<()>,
+    ) -> Result<(blake3::Hash, u64)> {
+        let file = fsutil::create_new(temp)?;
+        let buffered = BufWriter::with_capacity(1 << 20, file);
+        let io = |e| Error::io(temp, e);
+        let (file, hash, size) = match self.encoding {
+            Encoding::Raw => {
+                let mut w = fsutil::HashingWriter::new(buffered);
+                write(&mut w)?;
+                let (buffered, hash, size) = w.finish();
+                (buffered.into_inner().map_err(|e| io(e.into_error()))?, hash, size)
+            }
+            Encoding::Zstd => {
+                let encoder = zstd::Encoder::new(buffered, 3).map_err(io)?;
+                let mut w = fsutil::HashingWriter::new(encoder);
+                write(&mut w)?;
+                let (encoder, hash, size) = w.finish();
+                let buffered = encoder.finish().map_err(io)?;
+                (buffered.into_inner().map_err(|e| io(e.into_error()))?, hash, size)
+            }
+        };
+        fsutil::sync_file(&file, temp)?;
+        Ok((hash, size))
+    }
+
+    /// Opens a reader over the raw bytes of object `id`, bounded to `limit` decoded bytes.
+    fn raw_reader(&self, id: &ObjectId, kind: ObjectKind) -> Result<(Box<dyn Read>, PathBuf)> {
+        let path = self.object_path(id);
+        let file = File::open(&path).map_err(|e| {
+            if is_not_found(&e) {
+                Error::ObjectMissing {
+                    id: id.to_hex(),
+                    kind: kind.to_string(),
+                    store: self.root.clone(),
+                }
+            } else {
+                Error::io(&path, e)
+            }
+        })?;
+        let reader: Box<dyn Read> = match self.encoding {
+            Encoding::Raw => Box::new(file),
+            Encoding::Zstd => Box::new(zstd::Decoder::new(file).map_err(|e| Error::io(&path, e))?),
+        };
+        Ok((reader, path))
+    }
+
+    /// Copies object `id` into `out`, never decoding more than `expected` (or `limit` when the
+    /// size is unknown) bytes, and checks size and hash. Returns the raw size.
+    fn copy_verified(
+        &self,
+        id: &ObjectId,
+        kind: ObjectKind,
+        expected: Option<u64>,
+        limit: u64,
+        out: &mut dyn Write,
+    ) -> Result<u64> {
+        let (reader, path) = self.raw_reader(id, kind)?;
+        let bound = expected.unwrap_or(limit);
+        let mut limited = reader.take(bound.saturating_add(1));
+        let mut hashing = fsutil::HashingWriter::new(out);
+        let copied = std::io::copy(&mut limited, &mut hashing).map_err(|e| match self.encoding {
+            Encoding::Zstd => Error::BadCompression {
+                id: id.to_hex(),
+                path: path.clone(),
+                reason: format!("not a valid zstd frame: {e}"),
+            },
+            Encoding::Raw => Error::io(&path, e),
+        })?;
+        let (_, hash, _) = hashing.finish();
+        if copied > bound {
+            return Err(match (self.encoding, expected) {
+                (Encoding::Zstd, _) => Error::BadCompression {
+                    id: id.to_hex(),
+                    path,
+                    reason: format!("decodes to more than the declared {bound} bytes (stopped there)"),
+                },
+                (Encoding::Raw, Some(e)) => Error::SizeMismatch {
+                    id: id.to_hex(),
+                    kind: kind.to_string(),
+                    expected: e,
+                    actual: copied,
+                },
+                (Encoding::Raw, None) => Error::input(
+                    format!("{kind} object {id}"),
+                    format!("more than {bound} bytes"),
+                    "exceeds the size limit for this kind",
+                ),
+            });
+        }
+        if let Some(e) = expected.filter(|&e| e != copied) {
+            return Err(Error::SizeMismatch {
+                id: id.to_hex(),
+                kind: kind.to_string(),
+                expected: e,
+                actual: copied,
+            });
+        }
+        let actual = ObjectId::from_hash(hash);
+        if actual != *id {
+            return Err(Error::HashMismatch {
+                id: id.to_hex(),
+                kind: kind.to_string(),
+                actual: actual.to_hex(),
+            });
+        }
+        Ok(copied)
+    }
+
+    /// Reads an object's raw bytes, hash-verified. `expected_size` is the manifest's raw size
+    /// (also the decompression bound); without it the bound is `limit`.
+    pub fn get(
+        &self,
+        id: &ObjectId,
+        kind: ObjectKind,
+        expected_size: Option<u64>,
+        limit: u64,
+    ) -> Result<Vec<u8>> {
+        let mut out = Vec::with_capacity(expected_size.unwrap_or(0).min(limit) as usize);
+        self.copy_verified(id, kind, expected_size, limit, &mut out)?;
+        Ok(out)
+    }
+
+    /// A local file holding the raw bytes of `obj`, for memory mapping.
+    ///
+    /// Raw store: the object file itself, size-checked; with `verify`, also hash-checked.
+    /// Zstd store: a copy materialized once into `cache/` (always hash-verified when made).
+    pub fn raw_file(&self, obj: &ObjectRef, verify: bool) -> Result<PathBuf> {
+        let (path, check_hash) = match self.encoding {
+            Encoding::Raw => (self.object_path(&obj.id), verify),
+            Encoding::Zstd => {
+                let cached = self.cache_path(&obj.id);
+                if !cached.is_file() {
+                    self.materialize(obj, &cached)?;
+                    return Ok(cached);
+                }
+                (cached, verify)
+            }
+        };
+        let meta = fs::metadata(&path).map_err(|e| {
+            if is_not_found(&e) {
+                Error::ObjectMissing {
+                    id: obj.id.to_hex(),
+                    kind: obj.kind.to_string(),
+                    store: self.root.clone(),
+                }
+            } else {
+                Error::io(&path, e)
+            }
+        })?;
+        if meta.len() != obj.raw_size {
+            return Err(Error::SizeMismatch {
+                id: obj.id.to_hex(),
+                kind: obj.kind.to_string(),
+                expected: obj.raw_size,
+                actual: meta.len(),
+            });
+        }
+        if check_hash {
+            let actual = maintenance::hash_file(&path)?;
+            if actual != obj.id {
+                return Err(Error::HashMismatch {
+                    id: obj.id.to_hex(),
+                    kind: obj.kind.to_string(),
+                    actual: actual.to_hex(),
+                });
+            }
+        }
+        Ok(path)
+    }
+
+    fn materialize(&self, obj: &ObjectRef, target: &Path) -> Result<()> {
+        let temp = temp_path(&self.tmp_dir(), "cache");
+        let result = (|| {
+            let file = fsutil::create_new(&temp)?;
+            let mut w = BufWriter::with_capacity(1 << 20, file);
+            self.copy_verified(&obj.id, obj.kind, Some(obj.raw_size), obj.raw_size, &mut w)?;
+            let file = w.into_inner().map_err(|e| Error::io(&temp, e.into_error()))?;
+            fsutil::sync_file(&file, &temp)?;
+            fsutil::publish(&temp, target)
+        })();
+        if result.is_err() {
+            let _ = fs::remove_file(&temp);
+        }
+        result
+    }
+
+    /// Loads and validates a manifest.
+    pub fn manifest(&self, id: &VersionId) -> Result<Manifest> {
+        let bytes = self.get(id, ObjectKind::Manifest, None, MAX_MANIFEST_BYTES)?;
+        Manifest::from_json(&id.to_hex(), &bytes)
+    }
+
+    /// Stores a manifest in canonical form; its id is the version id.
+    pub fn put_manifest(&self, manifest: &Manifest) -> Result<VersionId> {
+        let bytes = manifest.to_canonical_json()?;
+        Ok(self.put(ObjectKind::Manifest, &bytes)?.id)
+    }
+
+    fn ref_path(&self, name: &str) -> Result<PathBuf> {
+        check_ref_name(name)?;
+        Ok(self.root.join("refs").join(name))
+    }
+
+    /// The version a ref holds, or `None` if the ref does not exist.
+    pub fn read_ref(&self, name: &str) -> Result<Option<VersionId>> {
+        let path = self.ref_path(name)?;
+        match fs::read_to_string(&path) {
+            Ok(text) => ObjectId::parse(text.trim_end_matches('\n')).map(Some).map_err(|_| {
+                Error::InvalidStore {
+                    path: path.clone(),
+                    reason: format!("ref file holds {:?}, not a version id", text.chars().take(80).collect::<String>()),
+                }
+            }),
+            Err(e) if is_not_found(&e) => Ok(None),
+            Err(e) => Err(Error::io(&path, e)),
+        }
+    }
+
+    /// Resolves a ref name or a full 64-hex version id to a version id held in this store.
+    pub fn resolve(&self, name_or_id: &str) -> Result<VersionId> {
+        if let Ok(id) = ObjectId::parse(name_or_id) {
+            if self.contains(&id) {
+                return Ok(id);
+            }
+        }
+        match self.read_ref(name_or_id)? {
+            Some(id) => Ok(id),
+            None => Err(Error::RefNotFound {
+                name: name_or_id.to_string(),
+                store: self.root.clone(),
+            }),
+        }
+    }
+
+    /// All refs, sorted by name.
+    pub fn refs(&self) -> Result<Vec<(String, VersionId)>> {
+        let dir = self.root.join("refs");
+        let entries = fs::read_dir(&dir).map_err(|e| Error::io(&dir, e))?;
+        let mut out = Vec::new();
+        for entry in entries {
+            let entry = entry.map_err(|e| Error::io(&dir, e))?;
+            let name = entry.file_name().to_string_lossy().to_string();
+            if check_ref_name(&name).is_err() {
+                continue; // lock file and temp names are not refs
+            }
+            if let Some(id) = self.read_ref(&name)? {
+                out.push((name, id));
+            }
+        }
+        out.sort();
+        Ok(out)
+    }
+
+    /// Points ref `name` at `version` if it currently satisfies `expect` (compare-and-swap under
+    /// a lock on `refs/.lock`, then temp + fsync + rename). The version's manifest must exist.
+    pub fn set_ref(&self, name: &str, version: &VersionId, expect: RefExpect) -> Result<()> {
+        let path = self.ref_path(name)?;
+        if !self.contains(version) {
+            return Err(Error::ObjectMissing {
+                id: version.to_hex(),
+                kind: ObjectKind::Manifest.to_string(),
+                store: self.root.clone(),
+            });
+        }
+        let lock_path = self.root.join("refs").join(".lock");
+        let lock = fsutil::lock_file(&lock_path)?;
+        lock.lock().map_err(|e| Error::io(&lock_path, e))?;
+        let current = self.read_ref(name)?;
+        let ok = match expect {
+            RefExpect::Any => true,
+            RefExpect::Absent => current.is_none(),
+            RefExpect::Is(v) => current == Some(v),
+        };
+        if !ok {
+            let show = |v: Option<VersionId>| v.map_or("<absent>".to_string(), |v| v.to_hex());
+            return Err(Error::RefConflict {
+                name: name.to_string(),
+                expected: match expect {
+                    RefExpect::Is(v) => v.to_hex(),
+                    _ => "<absent>".into(),
+                },
+                found: show(current),
+            });
+        }
+        fsutil::write_atomic(&self.tmp_dir(), &path, format!("{version}\n").as_bytes())
+    }
+}
