@@ -15,7 +15,9 @@ use crate::format::{CameraRow, Split, VersionId, PATCH_BYTES, PATCH_SIZE};
 use crate::progress::Progress;
 use crate::store::{RefExpect, Store};
 use crate::writer::pairs::SplitMix64;
-use crate::writer::{CommitOptions, PairSource, PatchInput, PointInput, SubjectInput, VersionWriter};
+use crate::writer::{
+    CommitOptions, PairSource, PatchInput, PointInput, SubjectInput, VersionWriter,
+};
 
 /// The shape of a procedural version.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -34,7 +36,13 @@ pub struct ProceduralSpec {
 
 impl Default for ProceduralSpec {
     fn default() -> Self {
-        ProceduralSpec { subjects: 4, labels_per_subject: 500, views: 6, test_every: 4, seed: 1 }
+        ProceduralSpec {
+            subjects: 4,
+            labels_per_subject: 500,
+            views: 6,
+            test_every: 4,
+            seed: 1,
+        }
     }
 }
 
@@ -62,11 +70,16 @@ fn render_view(base: &[f32], rng: &mut SplitMix64, out: &mut [u8]) {
 fn base_texture(rng: &mut SplitMix64, tone: f32) -> Vec<f32> {
     let big = PATCH_SIZE + 8;
     let grid = 5usize;
-    let knots: Vec<f32> = (0..grid * grid).map(|_| (rng.below(41) as f32) - 20.0).collect();
+    let knots: Vec<f32> = (0..grid * grid)
+        .map(|_| (rng.below(41) as f32) - 20.0)
+        .collect();
     let mut img = vec![0f32; big * big];
     for r in 0..big {
         for c in 0..big {
-            let (gy, gx) = (r as f32 / big as f32 * (grid - 1) as f32, c as f32 / big as f32 * (grid - 1) as f32);
+            let (gy, gx) = (
+                r as f32 / big as f32 * (grid - 1) as f32,
+                c as f32 / big as f32 * (grid - 1) as f32,
+            );
             let (y0, x0) = (gy as usize, gx as usize);
             let (fy, fx) = (gy - y0 as f32, gx - x0 as f32);
             let k = |y: usize, x: usize| knots[y.min(grid - 1) * grid + x.min(grid - 1)];
@@ -139,7 +152,11 @@ pub fn procedural_subject(spec: &ProceduralSpec, index: usize) -> SubjectInput {
             let mut pixels = vec![0u8; views * PATCH_BYTES];
             let mut patches = Vec::with_capacity(views);
             for v in 0..views {
-                render_view(&base, &mut r, &mut pixels[v * PATCH_BYTES..(v + 1) * PATCH_BYTES]);
+                render_view(
+                    &base,
+                    &mut r,
+                    &mut pixels[v * PATCH_BYTES..(v + 1) * PATCH_BYTES],
+                );
                 patches.push(PatchInput {
                     point_id,
                     image_id: first + v as u32 + 1,
@@ -152,7 +169,13 @@ pub fn procedural_subject(spec: &ProceduralSpec, index: usize) -> SubjectInput {
         .collect();
     let mut subject = SubjectInput {
         id: subject_id(index),
-        split: Some(if spec.test_every > 0 && index % spec.test_every == spec.test_every - 1 { Split::Test } else { Split::Train }),
+        split: Some(
+            if spec.test_every > 0 && index % spec.test_every == spec.test_every - 1 {
+                Split::Test
+            } else {
+                Split::Train
+            },
+        ),
         cameras,
         ..Default::default()
     };
@@ -173,18 +196,35 @@ pub fn procedural_provenance(spec: &ProceduralSpec) -> Provenance {
     options.insert("test_every".into(), spec.test_every.into());
     options.insert("seed".into(), spec.seed.into());
     Provenance {
-        generator: Generator { name: "procedural".into(), architecture: "none".into(), weights_blake3: None, trained_on: None },
+        generator: Generator {
+            name: "procedural".into(),
+            architecture: "none".into(),
+            weights_blake3: None,
+            trained_on: None,
+        },
         keypoint_detector: "none (procedural patches)".into(),
         anchor_threshold_px: 5.0,
         patch_size: PATCH_SIZE as u32,
-        source: Source { dataset: "porepatch-procedural".into(), subjects: Vec::new() },
-        builder: Builder { name: "porepatch procedural".into(), version: env!("CARGO_PKG_VERSION").into(), options },
+        source: Source {
+            dataset: "porepatch-procedural".into(),
+            subjects: Vec::new(),
+        },
+        builder: Builder {
+            name: "porepatch procedural".into(),
+            version: env!("CARGO_PKG_VERSION").into(),
+            options,
+        },
     }
 }
 
 /// Writes a procedural version and points `ref_name` at it. Pairs: 100,000 by default scaled
 /// down to at most 10 per test patch, seed = `spec.seed`.
-pub fn write_procedural_version(store: &Store, spec: &ProceduralSpec, ref_name: &str, progress: &dyn Progress) -> Result<VersionId> {
+pub fn write_procedural_version(
+    store: &Store,
+    spec: &ProceduralSpec,
+    ref_name: &str,
+    progress: &dyn Progress,
+) -> Result<VersionId> {
     let mut writer = VersionWriter::new(store)?;
     progress.stage("generate subjects", spec.subjects as u64);
     let mut test_patches = 0usize;
@@ -201,7 +241,10 @@ pub fn write_procedural_version(store: &Store, spec: &ProceduralSpec, ref_name: 
         label: "v1".into(),
         parents: Vec::new(),
         provenance: procedural_provenance(spec),
-        pairs: PairSource::Random { count: (test_patches * 10).min(100_000), seed: spec.seed },
+        pairs: PairSource::Random {
+            count: (test_patches * 10).min(100_000),
+            seed: spec.seed,
+        },
         created: None,
     };
     let id = writer.commit(options, progress)?;

@@ -55,7 +55,7 @@ pub struct Generator {
     /// Architecture, e.g. `handcrafted`, `AFSRNet`.
     pub architecture: String,
     /// BLAKE3 (hex) of the weights file; null for handcrafted descriptors.
-    pub weights_blake3: Option<String>,
+    pub weights_blake3: Option<ObjectId>,
     /// The version the descriptor was trained on; null for handcrafted descriptors.
     pub trained_on: Option<VersionId>,
 }
@@ -259,7 +259,10 @@ impl Manifest {
         let mut previous_subject: Option<&str> = None;
         for (i, s) in self.shards.iter().enumerate() {
             if s.kind != ObjectKind::Shard {
-                return Err(bad(format!("shards[{i}].kind = {:?}: must be \"shard\"", s.kind.as_str())));
+                return Err(bad(format!(
+                    "shards[{i}].kind = {:?}: must be \"shard\"",
+                    s.kind.as_str()
+                )));
             }
             if s.first_label != next_label {
                 return Err(bad(format!(
@@ -320,17 +323,20 @@ impl Manifest {
 
 /// Refuses newer major formats and unknown required features before anything else is read.
 fn check_format(id: &str, value: &Value) -> Result<()> {
-    let format = value
-        .get("format")
-        .and_then(Value::as_str)
+    let format =
+        value
+            .get("format")
+            .and_then(Value::as_str)
+            .ok_or_else(|| Error::InvalidManifest {
+                id: id.to_string(),
+                reason: "missing string field \"format\"".into(),
+            })?;
+    let version = format
+        .strip_prefix("porepatch/")
         .ok_or_else(|| Error::InvalidManifest {
             id: id.to_string(),
-            reason: "missing string field \"format\"".into(),
+            reason: format!("format = {format:?}: must start with \"porepatch/\""),
         })?;
-    let version = format.strip_prefix("porepatch/").ok_or_else(|| Error::InvalidManifest {
-        id: id.to_string(),
-        reason: format!("format = {format:?}: must start with \"porepatch/\""),
-    })?;
     let major_text = version.split('.').next().unwrap_or(version);
     let major: u32 = major_text.parse().map_err(|_| Error::InvalidManifest {
         id: id.to_string(),
@@ -403,7 +409,11 @@ fn write_scalar(value: &Value, out: &mut Vec<u8>) {
 pub fn created_now() -> Result<String> {
     let secs = match std::env::var("SOURCE_DATE_EPOCH") {
         Ok(text) => text.trim().parse::<u64>().map_err(|_| {
-            Error::input("SOURCE_DATE_EPOCH", &text, "must be a non-negative integer (seconds since 1970)")
+            Error::input(
+                "SOURCE_DATE_EPOCH",
+                &text,
+                "must be a non-negative integer (seconds since 1970)",
+            )
         })?,
         Err(_) => std::time::SystemTime::now()
             .duration_since(std::time::UNIX_EPOCH)

@@ -38,7 +38,11 @@ pub fn shard_schema() -> SchemaRef {
         Field::new("image_id", DataType::UInt32, false),
         Field::new("x", DataType::Float32, false),
         Field::new("y", DataType::Float32, false),
-        Field::new("pixels", DataType::FixedSizeBinary(PATCH_BYTES as i32), false),
+        Field::new(
+            "pixels",
+            DataType::FixedSizeBinary(PATCH_BYTES as i32),
+            false,
+        ),
     ]))
 }
 
@@ -58,7 +62,9 @@ pub fn write_shard(meta: &[PatchMeta], pixels: Vec<u8>, out: &mut dyn Write) -> 
         schema.clone(),
         vec![
             Arc::new(column(&|m| m.label)),
-            Arc::new(UInt64Array::from_iter_values(meta.iter().map(|m| m.point_id))),
+            Arc::new(UInt64Array::from_iter_values(
+                meta.iter().map(|m| m.point_id),
+            )),
             Arc::new(column(&|m| m.image_id)),
             Arc::new(Float32Array::from_iter_values(meta.iter().map(|m| m.x))),
             Arc::new(Float32Array::from_iter_values(meta.iter().map(|m| m.y))),
@@ -71,7 +77,8 @@ pub fn write_shard(meta: &[PatchMeta], pixels: Vec<u8>, out: &mut dyn Write) -> 
     .map_err(|e| Error::input("shard batch", meta.len(), e.to_string()))?;
     // Default IPC options are the format's: metadata V5, 64-byte alignment, no compression.
     let options = IpcWriteOptions::default();
-    let arrow_err = |e: arrow_schema::ArrowError| Error::input("shard encoding", "arrow", e.to_string());
+    let arrow_err =
+        |e: arrow_schema::ArrowError| Error::input("shard encoding", "arrow", e.to_string());
     let mut writer = FileWriter::try_new_with_options(out, &schema, options).map_err(arrow_err)?;
     writer.write(&batch).map_err(arrow_err)?;
     writer.finish().map_err(arrow_err)?;
@@ -149,35 +156,54 @@ pub fn decode_shard(
     };
     let len = buf.len();
     if len < 18 || &buf[..6] != b"ARROW1" {
-        return Err(bad(format!("{len} bytes without the leading ARROW1 magic: not an Arrow IPC file (truncated?)")));
+        return Err(bad(format!(
+            "{len} bytes without the leading ARROW1 magic: not an Arrow IPC file (truncated?)"
+        )));
     }
     let mut trailer = [0u8; 10];
     trailer.copy_from_slice(&buf[len - 10..]);
-    let footer_len = read_footer_length(trailer).map_err(|e| bad(format!("trailer: {e} (truncated?)")))?;
+    let footer_len =
+        read_footer_length(trailer).map_err(|e| bad(format!("trailer: {e} (truncated?)")))?;
     if footer_len > len - 18 {
-        return Err(bad(format!("footer length {footer_len} exceeds file size {len}")));
+        return Err(bad(format!(
+            "footer length {footer_len} exceeds file size {len}"
+        )));
     }
     let footer_bytes = &buf[len - 10 - footer_len..len - 10];
-    let footer = arrow_ipc::root_as_footer(footer_bytes).map_err(|e| bad(format!("footer: {e}")))?;
-    let fb_schema = footer.schema().ok_or_else(|| bad("footer has no schema".into()))?;
-    let schema = arrow_ipc::convert::try_fb_to_schema(fb_schema).map_err(|e| bad(format!("schema: {e}")))?;
+    let footer =
+        arrow_ipc::root_as_footer(footer_bytes).map_err(|e| bad(format!("footer: {e}")))?;
+    let fb_schema = footer
+        .schema()
+        .ok_or_else(|| bad("footer has no schema".into()))?;
+    let schema =
+        arrow_ipc::convert::try_fb_to_schema(fb_schema).map_err(|e| bad(format!("schema: {e}")))?;
     let expected = shard_schema();
     if schema.fields() != expected.fields() {
-        return Err(bad(format!("schema {schema:?} differs from the shard schema (SPEC.md §3.1)")));
+        return Err(bad(format!(
+            "schema {schema:?} differs from the shard schema (SPEC.md §3.1)"
+        )));
     }
     if footer.dictionaries().is_some_and(|d| !d.is_empty()) {
         return Err(bad("dictionary batches are not allowed".into()));
     }
-    let blocks = footer.recordBatches().ok_or_else(|| bad("footer lists no record batches".into()))?;
+    let blocks = footer
+        .recordBatches()
+        .ok_or_else(|| bad("footer lists no record batches".into()))?;
     if blocks.len() != 1 {
-        return Err(bad(format!("{} record batches: a shard holds exactly one", blocks.len())));
+        return Err(bad(format!(
+            "{} record batches: a shard holds exactly one",
+            blocks.len()
+        )));
     }
     let block = blocks.get(0);
     let (offset, meta_len, body_len) = (block.offset(), block.metaDataLength(), block.bodyLength());
     let end = offset
         .checked_add(i64::from(meta_len))
         .and_then(|e| e.checked_add(body_len));
-    let in_bounds = offset >= 8 && meta_len >= 0 && body_len >= 0 && end.is_some_and(|e| e <= (len - 10 - footer_len) as i64);
+    let in_bounds = offset >= 8
+        && meta_len >= 0
+        && body_len >= 0
+        && end.is_some_and(|e| e <= (len - 10 - footer_len) as i64);
     if !in_bounds {
         return Err(bad(format!("record batch block (offset {offset}, metadata {meta_len}, body {body_len}) lies outside the file")));
     }
@@ -189,11 +215,18 @@ pub fn decode_shard(
         .map_err(|e| bad(format!("record batch: {e}")))?
         .ok_or_else(|| bad("record batch block holds no batch".into()))?;
     if batch.num_rows() as u64 != expected_rows {
-        return Err(bad(format!("{} rows, manifest declares {expected_rows}", batch.num_rows())));
+        return Err(bad(format!(
+            "{} rows, manifest declares {expected_rows}",
+            batch.num_rows()
+        )));
     }
     for (i, col) in batch.columns().iter().enumerate() {
         if col.null_count() != 0 {
-            return Err(bad(format!("column {:?} has {} nulls", expected.field(i).name(), col.null_count())));
+            return Err(bad(format!(
+                "column {:?} has {} nulls",
+                expected.field(i).name(),
+                col.null_count()
+            )));
         }
     }
     let col = |i: usize| batch.column(i).clone();
@@ -226,11 +259,15 @@ fn check_rows(c: &ShardColumns, first_label: u64, labels: u64) -> std::result::R
         let key = (c.labels.value(row), c.image_ids.value(row));
         let label = u64::from(key.0);
         if label < first_label || label >= end_label {
-            return Err(format!("row {row}: label {label} outside the manifest's range {first_label}..{end_label}"));
+            return Err(format!(
+                "row {row}: label {label} outside the manifest's range {first_label}..{end_label}"
+            ));
         }
         match previous {
             Some(p) if key < p => {
-                return Err(format!("row {row}: (label, image_id) = {key:?} after {p:?}: rows must be sorted"))
+                return Err(format!(
+                    "row {row}: (label, image_id) = {key:?} after {p:?}: rows must be sorted"
+                ))
             }
             Some(p) if key.0 == p.0 => {}
             _ => distinct += 1,
@@ -242,7 +279,9 @@ fn check_rows(c: &ShardColumns, first_label: u64, labels: u64) -> std::result::R
         }
     }
     if distinct != labels {
-        return Err(format!("{distinct} distinct labels, manifest declares {labels}"));
+        return Err(format!(
+            "{distinct} distinct labels, manifest declares {labels}"
+        ));
     }
     Ok(())
 }

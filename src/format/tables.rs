@@ -212,7 +212,9 @@ pub fn subjects_batch(rows: &[SubjectRow]) -> Result<RecordBatch> {
         vec![
             strings(rows.iter().map(|r| r.id.as_str())),
             strings(rows.iter().map(status)),
-            Arc::new(StringArray::from_iter(rows.iter().map(|r| r.reason.as_deref()))),
+            Arc::new(StringArray::from_iter(
+                rows.iter().map(|r| r.reason.as_deref()),
+            )),
             strings(rows.iter().map(|r| r.split.as_str())),
             prim::<UInt32Type>(rows.iter().map(|r| r.n_images)),
             prim::<UInt32Type>(rows.iter().map(|r| r.n_points)),
@@ -285,7 +287,9 @@ pub fn pairs_batch(rows: &[PairRow]) -> Result<RecordBatch> {
         vec![
             prim::<UInt32Type>(rows.iter().map(|r| r.patch_a)),
             prim::<UInt32Type>(rows.iter().map(|r| r.patch_b)),
-            Arc::new(BooleanArray::from_iter(rows.iter().map(|r| Some(r.is_match)))),
+            Arc::new(BooleanArray::from_iter(
+                rows.iter().map(|r| Some(r.is_match)),
+            )),
         ],
     )
 }
@@ -299,7 +303,11 @@ fn make_batch(kind: TableKind, columns: Vec<ArrayRef>) -> Result<RecordBatch> {
 /// row group per 1 Mi rows, `created_by = "porepatch"`), so equal rows give equal bytes.
 pub fn write_parquet(kind: TableKind, batch: &RecordBatch) -> Result<Vec<u8>> {
     let err = |e: parquet::errors::ParquetError| {
-        Error::input(ObjectKind::Table(kind).as_str(), "parquet encoding", e.to_string())
+        Error::input(
+            ObjectKind::Table(kind).as_str(),
+            "parquet encoding",
+            e.to_string(),
+        )
     };
     // Invariant: 3 is inside zstd's level range.
     let level = ZstdLevel::try_new(3).expect("zstd level 3 is valid");
@@ -475,10 +483,15 @@ impl TableData {
             let status = match status[i].as_str() {
                 "ok" => SubjectStatus::Ok,
                 "failed" => SubjectStatus::Failed,
-                other => return Err(self.bad(format!("row {i}: status {other:?} is not ok|failed"))),
+                other => {
+                    return Err(self.bad(format!("row {i}: status {other:?} is not ok|failed")))
+                }
             };
             let split = Split::parse(&split[i]).ok_or_else(|| {
-                self.bad(format!("row {i}: split {:?} is not train|test|holdout", split[i]))
+                self.bad(format!(
+                    "row {i}: split {:?} is not train|test|holdout",
+                    split[i]
+                ))
             })?;
             out.push(SubjectRow {
                 id,

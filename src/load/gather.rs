@@ -50,7 +50,10 @@ pub fn patch_to_f32(patch: &[u8; PATCH_BYTES], size: usize, normalize: Normalize
             let top = &patch[2 * r * PATCH_SIZE..(2 * r + 1) * PATCH_SIZE];
             let bottom = &patch[(2 * r + 1) * PATCH_SIZE..(2 * r + 2) * PATCH_SIZE];
             for c in 0..half {
-                let sum = u16::from(top[2 * c]) + u16::from(top[2 * c + 1]) + u16::from(bottom[2 * c]) + u16::from(bottom[2 * c + 1]);
+                let sum = u16::from(top[2 * c])
+                    + u16::from(top[2 * c + 1])
+                    + u16::from(bottom[2 * c])
+                    + u16::from(bottom[2 * c + 1]);
                 // Exact: sum ≤ 1020 and /4 is a power-of-two scaling in f32.
                 out[r * half + c] = f32::from(sum) / 4.0;
             }
@@ -62,16 +65,27 @@ pub fn patch_to_f32(patch: &[u8; PATCH_BYTES], size: usize, normalize: Normalize
         Normalize::PerPatch => {
             let n = out.len() as f64;
             let mean = out.iter().map(|&v| f64::from(v)).sum::<f64>() / n;
-            let var = out.iter().map(|&v| (f64::from(v) - mean).powi(2)).sum::<f64>() / n;
+            let var = out
+                .iter()
+                .map(|&v| (f64::from(v) - mean).powi(2))
+                .sum::<f64>()
+                / n;
             let std = var.sqrt();
             let scale = if std > 1e-12 { 1.0 / std } else { 0.0 };
-            out.iter_mut().for_each(|v| *v = ((f64::from(*v) - mean) * scale) as f32);
+            out.iter_mut()
+                .for_each(|v| *v = ((f64::from(*v) - mean) * scale) as f32);
         }
     }
 }
 
 /// Like [`gather_from`], converting to f32 on the way.
-pub fn gather_f32_from<'a, F>(source: F, indices: &[u32], size: usize, normalize: Normalize, out: &mut [f32]) -> Result<()>
+pub fn gather_f32_from<'a, F>(
+    source: F,
+    indices: &[u32],
+    size: usize,
+    normalize: Normalize,
+    out: &mut [f32],
+) -> Result<()>
 where
     F: Fn(u32) -> Result<&'a [u8; PATCH_BYTES]> + Sync,
 {
@@ -94,7 +108,11 @@ fn check_len(what: &str, got: usize, want: usize) -> Result<()> {
     if got == want {
         Ok(())
     } else {
-        Err(Error::input(format!("gather {what} buffer length"), got, format!("must be {want} for this many indices")))
+        Err(Error::input(
+            format!("gather {what} buffer length"),
+            got,
+            format!("must be {want} for this many indices"),
+        ))
     }
 }
 
@@ -106,7 +124,13 @@ impl Dataset {
 
     /// Copies the patches `indices` into `out` as f32, `size` × `size` each (64, or 32 = exact
     /// 2×2 mean), normalized.
-    pub fn gather_f32(&self, indices: &[u32], size: usize, normalize: Normalize, out: &mut [f32]) -> Result<()> {
+    pub fn gather_f32(
+        &self,
+        indices: &[u32],
+        size: usize,
+        normalize: Normalize,
+        out: &mut [f32],
+    ) -> Result<()> {
         gather_f32_from(|i| self.patch(i as usize), indices, size, normalize, out)
     }
 }

@@ -61,7 +61,12 @@ impl std::fmt::Debug for Dataset {
     }
 }
 
-fn table(store: &Store, manifest: &Manifest, kind: TableKind, columns: Option<&[&str]>) -> Result<TableData> {
+fn table(
+    store: &Store,
+    manifest: &Manifest,
+    kind: TableKind,
+    columns: Option<&[&str]>,
+) -> Result<TableData> {
     let t = manifest.tables.get(kind);
     let bytes = store.get(&t.id, t.kind, Some(t.raw_size), t.raw_size)?;
     let data = read_parquet(&t.id.to_hex(), kind, bytes, columns)?;
@@ -86,7 +91,12 @@ impl Dataset {
         let id = store.resolve(name_or_id)?;
         let manifest = store.manifest(&id)?;
         let subjects = table(store, &manifest, TableKind::Subjects, None)?.subjects()?;
-        let points = table(store, &manifest, TableKind::Points, Some(&["label", "n_views"]))?;
+        let points = table(
+            store,
+            &manifest,
+            TableKind::Points,
+            Some(&["label", "n_views"]),
+        )?;
         let labels = points.primitive::<UInt32Type>("label")?;
         let n_views = points.primitive::<UInt32Type>("n_views")?;
         let points_ref = &manifest.tables.points;
@@ -100,7 +110,9 @@ impl Dataset {
         let mut total = 0u64;
         for (row, (&label, &n)) in labels.iter().zip(&n_views).enumerate() {
             if label as usize != row {
-                return Err(bad_points(format!("row {row} has label {label}: labels must equal row numbers")));
+                return Err(bad_points(format!(
+                    "row {row} has label {label}: labels must equal row numbers"
+                )));
             }
             if n == 0 {
                 return Err(bad_points(format!("label {label} has n_views = 0")));
@@ -126,7 +138,9 @@ impl Dataset {
             shard_starts.push(start + s.rows);
         }
         let subject_patches = subject_ranges(&manifest, &subjects)?;
-        let shards = (0..manifest.shards.len()).map(|_| OnceLock::new()).collect();
+        let shards = (0..manifest.shards.len())
+            .map(|_| OnceLock::new())
+            .collect();
         let order = (0..total as u32).collect();
         Ok(Dataset {
             store: store.clone(),
@@ -185,7 +199,10 @@ impl Dataset {
         if index < self.len() {
             Ok(())
         } else {
-            Err(Error::IndexOutOfRange { index: index as u64, len: self.len() as u64 })
+            Err(Error::IndexOutOfRange {
+                index: index as u64,
+                len: self.len() as u64,
+            })
         }
     }
 
@@ -207,12 +224,18 @@ impl Dataset {
         let mapped = self.map_shard(s)?;
         // A racing thread may have mapped it first; either copy is equivalent.
         let _ = self.shards[s].set(mapped);
-        Ok(self.shards[s].get().expect("set above or by a racing thread"))
+        Ok(self.shards[s]
+            .get()
+            .expect("set above or by a racing thread"))
     }
 
     fn map_shard(&self, s: usize) -> Result<ShardColumns> {
         let r = &self.manifest.shards[s];
-        let obj = ObjectRef { id: r.id, kind: ObjectKind::Shard, raw_size: r.raw_size };
+        let obj = ObjectRef {
+            id: r.id,
+            kind: ObjectKind::Shard,
+            raw_size: r.raw_size,
+        };
         let path = self.store.raw_file(&obj, self.options.verify_shards)?;
         let file = File::open(&path).map_err(|e| Error::io(&path, e))?;
         // SAFETY: objects are immutable once published (written to a temp file, then renamed),
@@ -221,10 +244,18 @@ impl Dataset {
         // file would be outside the format's contract (SPEC.md §2.4).
         let mmap = unsafe { memmap2::Mmap::map(&file) }.map_err(|e| Error::io(&path, e))?;
         if mmap.len() as u64 != r.raw_size {
-            return Err(Error::SizeMismatch { id: r.id.to_hex(), kind: "shard".into(), expected: r.raw_size, actual: mmap.len() as u64 });
+            return Err(Error::SizeMismatch {
+                id: r.id.to_hex(),
+                kind: "shard".into(),
+                expected: r.raw_size,
+                actual: mmap.len() as u64,
+            });
         }
         let len = mmap.len();
-        let ptr = NonNull::new(mmap.as_ptr() as *mut u8).ok_or_else(|| Error::InvalidShard { id: r.id.to_hex(), reason: "empty mapping".into() })?;
+        let ptr = NonNull::new(mmap.as_ptr() as *mut u8).ok_or_else(|| Error::InvalidShard {
+            id: r.id.to_hex(),
+            reason: "empty mapping".into(),
+        })?;
         // SAFETY: `ptr` points at `len` readable bytes owned by `mmap`, which the Buffer keeps
         // alive (Arc) for as long as any slice of it exists; the bytes are never written.
         let buffer = unsafe { Buffer::from_custom_allocation(ptr, len, Arc::new(mmap)) };
@@ -268,7 +299,10 @@ impl Dataset {
     pub fn patches_of(&self, label: u32) -> Result<&[u32]> {
         let l = label as usize;
         if l >= self.num_labels() {
-            return Err(Error::IndexOutOfRange { index: u64::from(label), len: self.num_labels() as u64 });
+            return Err(Error::IndexOutOfRange {
+                index: u64::from(label),
+                len: self.num_labels() as u64,
+            });
         }
         Ok(&self.order[self.label_offsets[l] as usize..self.label_offsets[l + 1] as usize])
     }
@@ -276,7 +310,10 @@ impl Dataset {
     /// The pixel bytes of shard `s` in row order (for sequential scans).
     pub fn shard_pixels(&self, s: usize) -> Result<&[u8]> {
         if s >= self.shards.len() {
-            return Err(Error::IndexOutOfRange { index: s as u64, len: self.shards.len() as u64 });
+            return Err(Error::IndexOutOfRange {
+                index: s as u64,
+                len: self.shards.len() as u64,
+            });
         }
         Ok(self.shard(s)?.pixel_data())
     }
@@ -347,13 +384,20 @@ impl Dataset {
 /// Patch ranges per subject, checked against the subjects table.
 fn subject_ranges(manifest: &Manifest, subjects: &[SubjectRow]) -> Result<Vec<Range<u32>>> {
     let t = &manifest.tables.subjects;
-    let bad = |reason: String| Error::InvalidTable { id: t.id.to_hex(), kind: t.kind.to_string(), reason };
+    let bad = |reason: String| Error::InvalidTable {
+        id: t.id.to_hex(),
+        kind: t.kind.to_string(),
+        reason,
+    };
     let mut out = Vec::with_capacity(subjects.len());
     let mut shard = 0usize;
     let mut start = 0u64;
     for (i, row) in subjects.iter().enumerate() {
         if i > 0 && subjects[i - 1].id >= row.id {
-            return Err(bad(format!("row {i}: subject {:?} out of order (rows are sorted by id, unique)", row.id)));
+            return Err(bad(format!(
+                "row {i}: subject {:?} out of order (rows are sorted by id, unique)",
+                row.id
+            )));
         }
         let mut rows = 0u64;
         while shard < manifest.shards.len() && manifest.shards[shard].subject == row.id {
@@ -361,13 +405,19 @@ fn subject_ranges(manifest: &Manifest, subjects: &[SubjectRow]) -> Result<Vec<Ra
             shard += 1;
         }
         if rows != row.n_patches || (row.status == SubjectStatus::Failed && rows != 0) {
-            return Err(bad(format!("subject {:?} ({:?}) declares {} patches, its shards hold {rows}", row.id, row.status, row.n_patches)));
+            return Err(bad(format!(
+                "subject {:?} ({:?}) declares {} patches, its shards hold {rows}",
+                row.id, row.status, row.n_patches
+            )));
         }
         out.push(start as u32..(start + rows) as u32);
         start += rows;
     }
     if shard != manifest.shards.len() {
-        return Err(bad(format!("manifest shard {shard} names subject {:?}, not in the subjects table", manifest.shards[shard].subject)));
+        return Err(bad(format!(
+            "manifest shard {shard} names subject {:?}, not in the subjects table",
+            manifest.shards[shard].subject
+        )));
     }
     Ok(out)
 }

@@ -25,7 +25,12 @@ impl<'a> View<'a> {
             starts.push(len);
             len += r.len();
         }
-        View { dataset, ranges, starts, len }
+        View {
+            dataset,
+            ranges,
+            starts,
+            len,
+        }
     }
 
     /// The dataset this view reads from.
@@ -51,7 +56,10 @@ impl<'a> View<'a> {
     /// The dataset index of local patch `j`.
     pub fn global(&self, j: usize) -> Result<u32> {
         if j >= self.len {
-            return Err(Error::IndexOutOfRange { index: j as u64, len: self.len as u64 });
+            return Err(Error::IndexOutOfRange {
+                index: j as u64,
+                len: self.len as u64,
+            });
         }
         let k = self.starts.partition_point(|&s| s <= j) - 1;
         Ok(self.ranges[k].start + (j - self.starts[k]) as u32)
@@ -86,7 +94,13 @@ impl<'a> View<'a> {
     }
 
     /// Gathers local patches as f32 (see [`Dataset::gather_f32`]).
-    pub fn gather_f32(&self, local: &[u32], size: usize, normalize: Normalize, out: &mut [f32]) -> Result<()> {
+    pub fn gather_f32(
+        &self,
+        local: &[u32],
+        size: usize,
+        normalize: Normalize,
+        out: &mut [f32],
+    ) -> Result<()> {
         let global = self.to_global(local)?;
         self.dataset.gather_f32(&global, size, normalize, out)
     }

@@ -117,9 +117,39 @@ impl Store {
             for obj in manifest.objects() {
                 marked.insert(obj.id, (obj.kind, Some(obj.raw_size)));
             }
-            queue.extend(manifest.parents.iter().filter(|p| self.contains(p)).copied());
+            queue.extend(
+                manifest
+                    .parents
+                    .iter()
+                    .filter(|p| self.contains(p))
+                    .copied(),
+            );
         }
         Ok(marked)
+    }
+
+    /// Every version reachable from the refs (following parents present in the store), newest
+    /// first (by `created`, then id).
+    pub fn versions(&self) -> Result<Vec<(VersionId, crate::format::Manifest)>> {
+        let mut seen = BTreeMap::new();
+        let mut queue: Vec<VersionId> = self.refs()?.into_iter().map(|(_, id)| id).collect();
+        while let Some(id) = queue.pop() {
+            if seen.contains_key(&id) {
+                continue;
+            }
+            let manifest = self.manifest(&id)?;
+            queue.extend(
+                manifest
+                    .parents
+                    .iter()
+                    .filter(|p| self.contains(p))
+                    .copied(),
+            );
+            seen.insert(id, manifest);
+        }
+        let mut out: Vec<_> = seen.into_iter().collect();
+        out.sort_by(|a, b| b.1.created.cmp(&a.1.created).then(a.0.cmp(&b.0)));
+        Ok(out)
     }
 
     /// Re-hashes every object and checks every ref and reachable manifest. Never modifies the
@@ -204,9 +234,11 @@ impl Store {
                 let (kind, size) = expected
                     .get(id)
                     .copied()
-                    .map_or(("unreferenced".to_string(), None), |(k, s)| (k.to_string(), s));
+                    .map_or(("unreferenced".to_string(), None), |(k, s)| {
+                        (k.to_string(), s)
+                    });
                 let on_disk = fs::metadata(path).map(|m| m.len()).unwrap_or(0);
-                let outcome = self.check_object(id, path, size);
+                let outcome = self.check_object(id, path, size, &kind);
                 progress.advance(on_disk);
                 match outcome {
                     Ok(bytes) => (bytes, None),
@@ -241,20 +273,28 @@ impl Store {
                 }
             }
         }
-        report.stale_temp_files = fs::read_dir(self.tmp_dir()).map(|d| d.count() as u64).unwrap_or(0);
+        report.stale_temp_files = fs::read_dir(self.tmp_dir())
+            .map(|d| d.count() as u64)
+            .unwrap_or(0);
         report.problems = problems;
         Ok(report)
     }
 
     /// Hashes one object file (decoding it in a zstd store); returns its raw size.
-    fn check_object(&self, id: &ObjectId, path: &Path, expected: Option<u64>) -> Result<u64> {
+    fn check_object(
+        &self,
+        id: &ObjectId,
+        path: &Path,
+        expected: Option<u64>,
+        kind: &str,
+    ) -> Result<u64> {
         match self.encoding {
             Encoding::Raw => {
                 let len = fs::metadata(path).map_err(|e| Error::io(path, e))?.len();
                 if let Some(e) = expected.filter(|&e| e != len) {
                     return Err(Error::SizeMismatch {
                         id: id.to_hex(),
-                        kind: "object".into(),
+                        kind: kind.into(),
                         expected: e,
                         actual: len,
                     });
@@ -263,14 +303,15 @@ impl Store {
                 if actual != *id {
                     return Err(Error::HashMismatch {
                         id: id.to_hex(),
-                        kind: "object".into(),
+                        kind: kind.into(),
                         actual: actual.to_hex(),
                     });
                 }
                 Ok(len)
             }
+            // Bounded by the declared size when known; an unreferenced object is only streamed
+            // into a sink, so no bound on memory is needed.
             Encoding::Zstd => {
-                let kind = ObjectKind::Shard; // only used in messages below via the caller's kind
                 self.copy_verified(id, kind, expected, u64::MAX / 2, &mut std::io::sink())
             }
         }

@@ -24,8 +24,8 @@ pub use maintenance::{GcReport, Problem, VerifyReport};
 
 use crate::error::{Error, Result};
 use crate::format::manifest::Manifest;
-use crate::format::{ObjectId, ObjectKind, VersionId};
 use crate::format::manifest::ObjectRef;
+use crate::format::{ObjectId, ObjectKind, VersionId};
 pub(crate) use fsutil::{create_new as create_file, is_not_found, temp_path};
 
 /// The store-format string written to `porepatch-store.json`.
@@ -127,7 +127,11 @@ impl Store {
             "{{\"encoding\":\"{}\",\"format\":\"{STORE_FORMAT}\"}}\n",
             encoding.as_str()
         );
-        fsutil::write_atomic(&root.join("tmp"), &root.join(CONFIG_FILE), config.as_bytes())?;
+        fsutil::write_atomic(
+            &root.join("tmp"),
+            &root.join(CONFIG_FILE),
+            config.as_bytes(),
+        )?;
         Ok(Store { root, encoding })
     }
 
@@ -158,15 +162,18 @@ impl Store {
                 Error::io(&config_path, e)
             }
         })?;
-        let value: serde_json::Value = serde_json::from_slice(&bytes).map_err(|e| Error::InvalidStore {
-            path: root.clone(),
-            reason: format!("{CONFIG_FILE}: {e}"),
-        })?;
+        let value: serde_json::Value =
+            serde_json::from_slice(&bytes).map_err(|e| Error::InvalidStore {
+                path: root.clone(),
+                reason: format!("{CONFIG_FILE}: {e}"),
+            })?;
         let format = value.get("format").and_then(|v| v.as_str()).unwrap_or("");
         if format != STORE_FORMAT {
             return Err(Error::InvalidStore {
                 path: root,
-                reason: format!("{CONFIG_FILE}: format {format:?}, this reader supports {STORE_FORMAT:?}"),
+                reason: format!(
+                    "{CONFIG_FILE}: format {format:?}, this reader supports {STORE_FORMAT:?}"
+                ),
             });
         }
         let enc_text = value.get("encoding").and_then(|v| v.as_str()).unwrap_or("");
@@ -220,7 +227,11 @@ impl Store {
     pub(crate) fn lock(&self, exclusive: bool) -> Result<File> {
         let path = self.root.join("lock");
         let file = fsutil::lock_file(&path)?;
-        let result = if exclusive { file.try_lock() } else { file.try_lock_shared() };
+        let result = if exclusive {
+            file.try_lock()
+        } else {
+            file.try_lock_shared()
+        };
         match result {
             Ok(()) => Ok(file),
             Err(std::fs::TryLockError::WouldBlock) => Err(Error::StoreBusy {
@@ -238,7 +249,8 @@ impl Store {
     /// Stores `bytes` as an object of `kind`. Re-putting an existing object is a no-op.
     pub fn put(&self, kind: ObjectKind, bytes: &[u8]) -> Result<ObjectRef> {
         self.put_with(kind, &mut |w: &mut dyn Write| {
-            w.write_all(bytes).map_err(|e| Error::io("<object stream>", e))
+            w.write_all(bytes)
+                .map_err(|e| Error::io("<object stream>", e))
         })
     }
 
@@ -287,7 +299,11 @@ impl Store {
                 let mut w = fsutil::HashingWriter::new(buffered);
                 write(&mut w)?;
                 let (buffered, hash, size) = w.finish();
-                (buffered.into_inner().map_err(|e| io(e.into_error()))?, hash, size)
+                (
+                    buffered.into_inner().map_err(|e| io(e.into_error()))?,
+                    hash,
+                    size,
+                )
             }
             Encoding::Zstd => {
                 let encoder = zstd::Encoder::new(buffered, 3).map_err(io)?;
@@ -295,15 +311,19 @@ impl Store {
                 write(&mut w)?;
                 let (encoder, hash, size) = w.finish();
                 let buffered = encoder.finish().map_err(io)?;
-                (buffered.into_inner().map_err(|e| io(e.into_error()))?, hash, size)
+                (
+                    buffered.into_inner().map_err(|e| io(e.into_error()))?,
+                    hash,
+                    size,
+                )
             }
         };
         fsutil::sync_file(&file, temp)?;
         Ok((hash, size))
     }
 
-    /// Opens a reader over the raw bytes of object `id`, bounded to `limit` decoded bytes.
-    fn raw_reader(&self, id: &ObjectId, kind: ObjectKind) -> Result<(Box<dyn Read>, PathBuf)> {
+    /// Opens a reader over the decoded bytes of object `id`.
+    fn raw_reader(&self, id: &ObjectId, kind: &str) -> Result<(Box<dyn Read>, PathBuf)> {
         let path = self.object_path(id);
         let file = File::open(&path).map_err(|e| {
             if is_not_found(&e) {
@@ -328,7 +348,7 @@ impl Store {
     fn copy_verified(
         &self,
         id: &ObjectId,
-        kind: ObjectKind,
+        kind: &str,
         expected: Option<u64>,
         limit: u64,
         out: &mut dyn Write,
@@ -337,21 +357,24 @@ impl Store {
         let bound = expected.unwrap_or(limit);
         let mut limited = reader.take(bound.saturating_add(1));
         let mut hashing = fsutil::HashingWriter::new(out);
-        let copied = std::io::copy(&mut limited, &mut hashing).map_err(|e| match self.encoding {
-            Encoding::Zstd => Error::BadCompression {
-                id: id.to_hex(),
-                path: path.clone(),
-                reason: format!("not a valid zstd frame: {e}"),
-            },
-            Encoding::Raw => Error::io(&path, e),
-        })?;
+        let copied =
+            std::io::copy(&mut limited, &mut hashing).map_err(|e| match self.encoding {
+                Encoding::Zstd => Error::BadCompression {
+                    id: id.to_hex(),
+                    path: path.clone(),
+                    reason: format!("not a valid zstd frame: {e}"),
+                },
+                Encoding::Raw => Error::io(&path, e),
+            })?;
         let (_, hash, _) = hashing.finish();
         if copied > bound {
             return Err(match (self.encoding, expected) {
                 (Encoding::Zstd, _) => Error::BadCompression {
                     id: id.to_hex(),
                     path,
-                    reason: format!("decodes to more than the declared {bound} bytes (stopped there)"),
+                    reason: format!(
+                        "decodes to more than the declared {bound} bytes (stopped there)"
+                    ),
                 },
                 (Encoding::Raw, Some(e)) => Error::SizeMismatch {
                     id: id.to_hex(),
@@ -395,7 +418,7 @@ impl Store {
         limit: u64,
     ) -> Result<Vec<u8>> {
         let mut out = Vec::with_capacity(expected_size.unwrap_or(0).min(limit) as usize);
-        self.copy_verified(id, kind, expected_size, limit, &mut out)?;
+        self.copy_verified(id, kind.as_str(), expected_size, limit, &mut out)?;
         Ok(out)
     }
 
@@ -452,8 +475,16 @@ impl Store {
         let result = (|| {
             let file = fsutil::create_new(&temp)?;
             let mut w = BufWriter::with_capacity(1 << 20, file);
-            self.copy_verified(&obj.id, obj.kind, Some(obj.raw_size), obj.raw_size, &mut w)?;
-            let file = w.into_inner().map_err(|e| Error::io(&temp, e.into_error()))?;
+            self.copy_verified(
+                &obj.id,
+                obj.kind.as_str(),
+                Some(obj.raw_size),
+                obj.raw_size,
+                &mut w,
+            )?;
+            let file = w
+                .into_inner()
+                .map_err(|e| Error::io(&temp, e.into_error()))?;
             fsutil::sync_file(&file, &temp)?;
             fsutil::publish(&temp, target)
         })();
@@ -484,12 +515,15 @@ impl Store {
     pub fn read_ref(&self, name: &str) -> Result<Option<VersionId>> {
         let path = self.ref_path(name)?;
         match fs::read_to_string(&path) {
-            Ok(text) => ObjectId::parse(text.trim_end_matches('\n')).map(Some).map_err(|_| {
-                Error::InvalidStore {
+            Ok(text) => ObjectId::parse(text.trim_end_matches('\n'))
+                .map(Some)
+                .map_err(|_| Error::InvalidStore {
                     path: path.clone(),
-                    reason: format!("ref file holds {:?}, not a version id", text.chars().take(80).collect::<String>()),
-                }
-            }),
+                    reason: format!(
+                        "ref file holds {:?}, not a version id",
+                        text.chars().take(80).collect::<String>()
+                    ),
+                }),
             Err(e) if is_not_found(&e) => Ok(None),
             Err(e) => Err(Error::io(&path, e)),
         }

@@ -134,7 +134,9 @@ pub fn check_subject_id(id: &str) -> Result<()> {
     let ok = !id.is_empty()
         && id.len() <= 64
         && !id.starts_with('.')
-        && id.chars().all(|c| c.is_ascii_alphanumeric() || matches!(c, '.' | '_' | '-'));
+        && id
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || matches!(c, '.' | '_' | '-'));
     if ok {
         Ok(())
     } else {
@@ -197,7 +199,14 @@ impl<'s> VersionWriter<'s> {
     /// area, so memory holds only metadata between subjects.
     pub fn add_subject(&mut self, subject: SubjectInput) -> Result<()> {
         self.check_new(&subject.id)?;
-        let SubjectInput { id, split, mut cameras, mut points, patches, pixels } = subject;
+        let SubjectInput {
+            id,
+            split,
+            mut cameras,
+            mut points,
+            patches,
+            pixels,
+        } = subject;
         let what = |field: &str| format!("subject {id}: {field}");
         if pixels.len() != patches.len() * PATCH_BYTES {
             return Err(Error::input(
@@ -207,12 +216,20 @@ impl<'s> VersionWriter<'s> {
             ));
         }
         if points.is_empty() {
-            return Err(Error::input(what("points"), 0, "an ok subject has at least one point (use add_failed otherwise)"));
+            return Err(Error::input(
+                what("points"),
+                0,
+                "an ok subject has at least one point (use add_failed otherwise)",
+            ));
         }
         cameras.sort_by_key(|c| c.image_id);
         for w in cameras.windows(2) {
             if w[0].image_id == w[1].image_id {
-                return Err(Error::input(what("cameras.image_id"), w[0].image_id, "duplicate image id"));
+                return Err(Error::input(
+                    what("cameras.image_id"),
+                    w[0].image_id,
+                    "duplicate image id",
+                ));
             }
         }
         for c in &mut cameras {
@@ -221,12 +238,23 @@ impl<'s> VersionWriter<'s> {
         points.sort_by_key(|p| p.point_id);
         for w in points.windows(2) {
             if w[0].point_id == w[1].point_id {
-                return Err(Error::input(what("points.point_id"), w[0].point_id, "duplicate point id"));
+                return Err(Error::input(
+                    what("points.point_id"),
+                    w[0].point_id,
+                    "duplicate point id",
+                ));
             }
         }
         for p in &points {
-            if !p.xyz.iter().all(|v| v.is_finite()) || !p.normal.iter().all(|v| v.is_finite()) || !p.anchor_dist_px.is_finite() {
-                return Err(Error::input(what("point"), p.point_id, "coordinates, normal and anchor distance must be finite"));
+            if !p.xyz.iter().all(|v| v.is_finite())
+                || !p.normal.iter().all(|v| v.is_finite())
+                || !p.anchor_dist_px.is_finite()
+            {
+                return Err(Error::input(
+                    what("point"),
+                    p.point_id,
+                    "coordinates, normal and anchor distance must be finite",
+                ));
             }
         }
         let image_ids: BTreeSet<u32> = cameras.iter().map(|c| c.image_id).collect();
@@ -234,12 +262,26 @@ impl<'s> VersionWriter<'s> {
         for (i, p) in patches.iter().enumerate() {
             let label = points
                 .binary_search_by_key(&p.point_id, |q| q.point_id)
-                .map_err(|_| Error::input(what(&format!("patches[{i}].point_id")), p.point_id, "not among the subject's points"))?;
+                .map_err(|_| {
+                    Error::input(
+                        what(&format!("patches[{i}].point_id")),
+                        p.point_id,
+                        "not among the subject's points",
+                    )
+                })?;
             if !cameras.is_empty() && !image_ids.contains(&p.image_id) {
-                return Err(Error::input(what(&format!("patches[{i}].image_id")), p.image_id, "not among the subject's cameras"));
+                return Err(Error::input(
+                    what(&format!("patches[{i}].image_id")),
+                    p.image_id,
+                    "not among the subject's cameras",
+                ));
             }
             if !p.x.is_finite() || !p.y.is_finite() {
-                return Err(Error::input(what(&format!("patches[{i}]")), format!("({}, {})", p.x, p.y), "patch centre must be finite"));
+                return Err(Error::input(
+                    what(&format!("patches[{i}]")),
+                    format!("({}, {})", p.x, p.y),
+                    "patch centre must be finite",
+                ));
             }
             keyed.push((label as u32, p.image_id, i));
         }
@@ -250,7 +292,11 @@ impl<'s> VersionWriter<'s> {
             seen[label as usize] = true;
         }
         if let Some(l) = seen.iter().position(|s| !s) {
-            return Err(Error::input(what("points"), points[l].point_id, "point has no patch"));
+            return Err(Error::input(
+                what("points"),
+                points[l].point_id,
+                "point has no patch",
+            ));
         }
         let path = self.stage_dir.join(format!("{id}.pixels"));
         let file = crate::store::create_file(&path)?;
@@ -260,7 +306,13 @@ impl<'s> VersionWriter<'s> {
             w.write_all(&pixels[i * PATCH_BYTES..(i + 1) * PATCH_BYTES])
                 .map_err(|e| Error::io(&path, e))?;
             let p = patches[i];
-            meta.push(PatchMeta { label, point_id: p.point_id, image_id, x: p.x, y: p.y });
+            meta.push(PatchMeta {
+                label,
+                point_id: p.point_id,
+                image_id,
+                x: p.x,
+                y: p.y,
+            });
         }
         w.flush().map_err(|e| Error::io(&path, e))?;
         drop(pixels);
@@ -298,12 +350,22 @@ impl<'s> VersionWriter<'s> {
                 continue;
             }
             for (rows, labels) in split_at_labels(&s.meta, self.shard_bytes) {
-                jobs.push(Job { subject: id, staged: s, label_base: label_base as u32, rows, labels });
+                jobs.push(Job {
+                    subject: id,
+                    staged: s,
+                    label_base: label_base as u32,
+                    rows,
+                    labels,
+                });
             }
             label_base += s.points.len() as u64;
             patch_total += s.meta.len() as u64;
             if label_base > u64::from(u32::MAX) || patch_total > u64::from(u32::MAX) {
-                return Err(Error::input("version size", format!("{patch_total} patches, {label_base} labels"), "format 1 indexes patches and labels with u32"));
+                return Err(Error::input(
+                    "version size",
+                    format!("{patch_total} patches, {label_base} labels"),
+                    "format 1 indexes patches and labels with u32",
+                ));
             }
         }
         progress.stage("write shards", patch_total);
@@ -313,7 +375,10 @@ impl<'s> VersionWriter<'s> {
                 let rows = job.rows.clone();
                 let meta: Vec<PatchMeta> = job.staged.meta[rows.clone()]
                     .iter()
-                    .map(|m| PatchMeta { label: m.label + job.label_base, ..*m })
+                    .map(|m| PatchMeta {
+                        label: m.label + job.label_base,
+                        ..*m
+                    })
                     .collect();
                 // Invariant: ok subjects always have a staged pixel file.
                 let path = job.staged.pixels.as_ref().expect("ok subject has pixels");
@@ -344,7 +409,12 @@ impl<'s> VersionWriter<'s> {
             let rows = batch.num_rows() as u64;
             let bytes = write_parquet(kind, &batch)?;
             let ObjectRef { id, kind, raw_size } = store.put(ObjectKind::Table(kind), &bytes)?;
-            Ok(TableRef { id, kind, raw_size, rows })
+            Ok(TableRef {
+                id,
+                kind,
+                raw_size,
+                rows,
+            })
         };
         let tables = Tables {
             subjects: put_table(TableKind::Subjects, tables::subjects_batch(&subject_rows)?)?,
@@ -382,7 +452,11 @@ impl<'s> VersionWriter<'s> {
             let n_patches = s.meta.len() as u64;
             subjects.push(SubjectRow {
                 id: id.clone(),
-                status: if s.failure.is_some() { SubjectStatus::Failed } else { SubjectStatus::Ok },
+                status: if s.failure.is_some() {
+                    SubjectStatus::Failed
+                } else {
+                    SubjectStatus::Ok
+                },
                 reason: s.failure.clone(),
                 split: s.split,
                 n_images: s.cameras.len() as u32,
@@ -422,13 +496,22 @@ impl<'s> VersionWriter<'s> {
         (subjects, cameras, points, stats)
     }
 
-    fn make_pairs(&self, source: &PairSource, subjects: &[SubjectRow], total: u64) -> Result<Vec<PairRow>> {
+    fn make_pairs(
+        &self,
+        source: &PairSource,
+        subjects: &[SubjectRow],
+        total: u64,
+    ) -> Result<Vec<PairRow>> {
         match source {
             PairSource::None => Ok(Vec::new()),
             PairSource::Explicit(pairs) => {
                 for (i, p) in pairs.iter().enumerate() {
                     if u64::from(p.patch_a.max(p.patch_b)) >= total {
-                        return Err(Error::input(format!("pairs[{i}]"), format!("({}, {})", p.patch_a, p.patch_b), format!("patch index must be below {total}")));
+                        return Err(Error::input(
+                            format!("pairs[{i}]"),
+                            format!("({}, {})", p.patch_a, p.patch_b),
+                            format!("patch index must be below {total}"),
+                        ));
                     }
                 }
                 Ok(pairs.clone())
@@ -444,7 +527,11 @@ impl<'s> VersionWriter<'s> {
                         let mut start = 0usize;
                         while start < staged.meta.len() {
                             let label = staged.meta[start].label;
-                            let end = start + staged.meta[start..].iter().take_while(|m| m.label == label).count();
+                            let end = start
+                                + staged.meta[start..]
+                                    .iter()
+                                    .take_while(|m| m.label == label)
+                                    .count();
                             labels.push((patch_base + start as u32, (end - start) as u32));
                             start = end;
                         }
@@ -455,7 +542,10 @@ impl<'s> VersionWriter<'s> {
                     patch_base += row.n_patches as u32;
                 }
                 let image_of = |p: u32| images.get(p as usize).copied().unwrap_or(u32::MAX);
-                let universe = pairs::PairUniverse { labels: &labels, image_of: &image_of };
+                let universe = pairs::PairUniverse {
+                    labels: &labels,
+                    image_of: &image_of,
+                };
                 Ok(pairs::random_pairs(&universe, *count, *seed))
             }
         }
@@ -471,7 +561,10 @@ impl Drop for VersionWriter<'_> {
 
 /// Splits a subject's rows into shards of at most `cap` pixel bytes, never splitting a label.
 /// Returns (row range, subject-local label range) per shard.
-fn split_at_labels(meta: &[PatchMeta], cap: u64) -> Vec<(std::ops::Range<usize>, std::ops::Range<u32>)> {
+fn split_at_labels(
+    meta: &[PatchMeta],
+    cap: u64,
+) -> Vec<(std::ops::Range<usize>, std::ops::Range<u32>)> {
     let max_rows = ((cap / PATCH_BYTES as u64).max(1)) as usize;
     let mut out = Vec::new();
     let mut start = 0usize;

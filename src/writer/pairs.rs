@@ -47,7 +47,12 @@ pub struct PairUniverse<'a> {
 /// preferring two different images (up to 8 redraws); negatives take two different labels and
 /// one patch of each. Returns an empty list when the universe cannot yield both kinds.
 pub fn random_pairs(universe: &PairUniverse<'_>, count: usize, seed: u64) -> Vec<PairRow> {
-    let multi: Vec<(u32, u32)> = universe.labels.iter().copied().filter(|&(_, n)| n >= 2).collect();
+    let multi: Vec<(u32, u32)> = universe
+        .labels
+        .iter()
+        .copied()
+        .filter(|&(_, n)| n >= 2)
+        .collect();
     if multi.is_empty() || universe.labels.len() < 2 {
         return Vec::new();
     }
@@ -66,7 +71,11 @@ pub fn random_pairs(universe: &PairUniverse<'_>, count: usize, seed: u64) -> Vec
                     break;
                 }
             }
-            out.push(PairRow { patch_a: a, patch_b: b, is_match: true });
+            out.push(PairRow {
+                patch_a: a,
+                patch_b: b,
+                is_match: true,
+            });
         } else {
             let total = universe.labels.len() as u64;
             let la = rng.below(total);
@@ -77,7 +86,11 @@ pub fn random_pairs(universe: &PairUniverse<'_>, count: usize, seed: u64) -> Vec
             };
             let a = pick(&mut rng, la);
             let b = pick(&mut rng, lb);
-            out.push(PairRow { patch_a: a, patch_b: b, is_match: false });
+            out.push(PairRow {
+                patch_a: a,
+                patch_b: b,
+                is_match: false,
+            });
         }
     }
     out
@@ -99,10 +112,18 @@ mod tests {
     fn pairs_are_balanced_and_valid() {
         let labels = [(0u32, 3u32), (3, 1), (4, 2)];
         let images = |p: u32| p % 2;
-        let u = PairUniverse { labels: &labels, image_of: &images };
+        let u = PairUniverse {
+            labels: &labels,
+            image_of: &images,
+        };
         let pairs = random_pairs(&u, 1000, 7);
         assert_eq!(pairs.len(), 1000);
-        let label_of = |p: u32| labels.iter().position(|&(f, n)| p >= f && p < f + n).unwrap();
+        let label_of = |p: u32| {
+            labels
+                .iter()
+                .position(|&(f, n)| p >= f && p < f + n)
+                .unwrap()
+        };
         for (i, p) in pairs.iter().enumerate() {
             assert_eq!(p.is_match, i % 2 == 0);
             assert_eq!(label_of(p.patch_a) == label_of(p.patch_b), p.is_match);

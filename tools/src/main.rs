@@ -1,1 +1,231 @@
-fn main(){}
+//! `porepatch`: a thin command-line layer over the `porepatch` library.
+
+mod progress;
+mod report;
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+use porepatch::procedural::{write_procedural_version, ProceduralSpec};
+use porepatch::{Dataset, Encoding, Progress, Store};
+
+#[derive(Parser)]
+#[command(
+    name = "porepatch",
+    version,
+    about = "PorePatch datasets: content-addressed, sharded, memory-mapped pore-scale face patches"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Show a version: the paper's Table-2 statistics, provenance and objects.
+    #[command(
+        after_help = "Example:\n  porepatch info demo-store demo\n  porepatch info demo-store --json | jq .manifest.stats"
+    )]
+    Info {
+        /// Store directory (or file:// URL).
+        store: PathBuf,
+        /// Ref name or full version id (default: the only ref, or `main`).
+        reference: Option<String>,
+        /// Print JSON (version id, store, full manifest) instead of text.
+        #[arg(long)]
+        json: bool,
+    },
+    /// List the versions reachable from refs, newest first, with parents and generator.
+    #[command(after_help = "Example:\n  porepatch log demo-store")]
+    Log {
+        /// Store directory.
+        store: PathBuf,
+    },
+    /// Re-hash every object and check every ref and manifest; exit 1 if anything is wrong.
+    #[command(after_help = "Example:\n  porepatch verify demo-store")]
+    Verify {
+        /// Store directory.
+        store: PathBuf,
+        /// Print the report as JSON.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Delete objects unreachable from refs (and temp files of interrupted writers).
+    #[command(after_help = "Example:\n  porepatch gc demo-store")]
+    Gc {
+        /// Store directory.
+        store: PathBuf,
+    },
+    /// Write a demo version of procedurally generated skin patches and show it.
+    #[command(after_help = "Example:\n  porepatch demo --out /tmp/pp-demo --subjects 8")]
+    Demo {
+        /// Store directory to write (created if missing).
+        #[arg(long, default_value = "demo-store")]
+        out: PathBuf,
+        /// Ref to point at the new version.
+        #[arg(long = "ref", default_value = "demo")]
+        reference: String,
+        /// Number of subjects.
+        #[arg(long, default_value_t = 4)]
+        subjects: usize,
+        /// 3D points per subject.
+        #[arg(long, default_value_t = 500)]
+        labels: usize,
+        /// Views (patches) per point, 2-16.
+        #[arg(long, default_value_t = 6)]
+        views: usize,
+        /// Seed.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Create the store zstd-compressed instead of raw.
+        #[arg(long)]
+        zstd: bool,
+    },
+}
+
+fn pick_ref(store: &Store, given: Option<String>) -> porepatch::Result<String> {
+    if let Some(r) = given {
+        return Ok(r);
+    }
+    let refs = store.refs()?;
+    match refs.as_slice() {
+        [(only, _)] => Ok(only.clone()),
+        _ if refs.iter().any(|(n, _)| n == "main") => Ok("main".into()),
+        _ => Err(porepatch::Error::RefNotFound {
+            name: format!(
+                "<none given; refs: {}>",
+                refs.iter()
+                    .map(|(n, _)| n.as_str())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ),
+            store: store.root().to_path_buf(),
+        }),
+    }
+}
+
+fn print_json(value: &serde_json::Value) {
+    // Invariant: a serde_json::Value always serializes.
+    println!(
+        "{}",
+        serde_json::to_string_pretty(value).expect("JSON value serializes")
+    );
+}
+
+fn run(cli: Cli) -> porepatch::Result<ExitCode> {
+    match cli.command {
+        Command::Info {
+            store,
+            reference,
+            json,
+        } => {
+            let store = Store::open(&store)?;
+            let name = pick_ref(&store, reference)?;
+            let id = store.resolve(&name)?;
+            let manifest = store.manifest(&id)?;
+            if json {
+                print_json(&report::info_json(&store, &id, &manifest));
+            } else {
+                print!("{}", report::info_text(&store, &id, &manifest));
+            }
+        }
+        Command::Log { store } => {
+            let store = Store::open(&store)?;
+            let refs = store.refs()?;
+            for (id, manifest) in store.versions()? {
+                let names: Vec<String> = refs
+                    .iter()
+                    .filter(|(_, v)| *v == id)
+                    .map(|(n, _)| n.clone())
+                    .collect();
+                println!("{}", report::log_line(&id, &manifest, &names));
+            }
+        }
+        Command::Verify { store, json } => {
+            let store = Store::open(&store)?;
+            let bar = progress::Bar::new();
+            let rep = store.verify(&bar)?;
+            drop(bar);
+            if json {
+                let problems: Vec<_> = rep.problems.iter().map(|p| serde_json::json!({"object": p.object, "kind": p.kind, "problem": p.problem})).collect();
+                print_json(&serde_json::json!({
+                    "ok": rep.is_ok(), "refs": rep.refs, "versions": rep.versions, "objects": rep.objects,
+                    "bytes": rep.bytes, "stale_temp_files": rep.stale_temp_files, "problems": problems,
+                }));
+            } else {
+                for p in &rep.problems {
+                    println!("BAD  {} {}: {}", p.kind, p.object, p.problem);
+                }
+                println!(
+                    "{}: {} refs, {} versions, {} objects ({:.1} MiB) checked, {} problems, {} stale temp files",
+                    if rep.is_ok() { "ok" } else { "FAILED" },
+                    rep.refs, rep.versions, rep.objects, rep.bytes as f64 / (1 << 20) as f64, rep.problems.len(), rep.stale_temp_files
+                );
+            }
+            if !rep.is_ok() {
+                return Ok(ExitCode::from(1));
+            }
+        }
+        Command::Gc { store } => {
+            let store = Store::open(&store)?;
+            let rep = store.gc()?;
+            println!(
+                "kept {} objects, removed {} ({:.1} MiB), {} temp entries, {} cache entries",
+                rep.kept,
+                rep.removed,
+                rep.bytes_freed as f64 / (1 << 20) as f64,
+                rep.temp_removed,
+                rep.cache_removed
+            );
+        }
+        Command::Demo {
+            out,
+            reference,
+            subjects,
+            labels,
+            views,
+            seed,
+            zstd,
+        } => {
+            let store = if zstd {
+                Store::create(&out, Encoding::Zstd)?
+            } else {
+                Store::open_or_create(&out)?
+            };
+            let spec = ProceduralSpec {
+                subjects,
+                labels_per_subject: labels,
+                views,
+                test_every: 4,
+                seed,
+            };
+            let start = std::time::Instant::now();
+            let bar = progress::Bar::new();
+            let id = write_procedural_version(&store, &spec, &reference, &bar as &dyn Progress)?;
+            drop(bar);
+            let manifest = store.manifest(&id)?;
+            print!("{}", report::info_text(&store, &id, &manifest));
+            let ds = Dataset::open(&store, &reference)?;
+            println!(
+                "\nwrote {} patches in {:.1} s; store at {} (ref {reference}); index {} bytes ({:.1} B/patch)",
+                ds.len(),
+                start.elapsed().as_secs_f64(),
+                std::fs::canonicalize(store.root()).unwrap_or_else(|_| store.root().to_path_buf()).display(),
+                ds.index_bytes(),
+                ds.index_bytes() as f64 / ds.len().max(1) as f64
+            );
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn main() -> ExitCode {
+    match run(Cli::parse()) {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::from(2)
+        }
+    }
+}
