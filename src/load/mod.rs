@@ -325,7 +325,8 @@ impl Dataset {
 
     /// All patches as a view.
     pub fn all(&self) -> View<'_> {
-        View::new(self, vec![0..self.len() as u32])
+        let everything = 0..self.len() as u32;
+        View::new(self, std::iter::once(everything).collect())
     }
 
     /// The patches of the subjects in `split`.

@@ -74,6 +74,7 @@ impl<'a> View<'a> {
     pub fn label_ranges(&self) -> Result<Vec<Range<u32>>> {
         self.ranges
             .iter()
+            .filter(|r| !r.is_empty())
             .map(|r| {
                 let first = self.dataset.label_of(r.start as usize)?;
                 let last = self.dataset.label_of(r.end as usize - 1)?;

@@ -70,9 +70,11 @@ pub(crate) fn hash_file(path: &Path) -> Result<ObjectId> {
     Ok(ObjectId::from_hash(hasher.finalize()))
 }
 
-/// Lists `(id, path)` of every file under a two-level `ab/cdef…` directory; stray names are
-/// returned separately.
-fn list_fanout(dir: &Path) -> Result<(Vec<(ObjectId, PathBuf)>, Vec<PathBuf>)> {
+/// `(id, path)` of every well-named file under a fan-out directory, and the stray paths.
+type Fanout = (Vec<(ObjectId, PathBuf)>, Vec<PathBuf>);
+
+/// Lists every file under a two-level `ab/cdef…` directory; stray names are returned separately.
+fn list_fanout(dir: &Path) -> Result<Fanout> {
     let mut found = Vec::new();
     let mut stray = Vec::new();
     let top = match fs::read_dir(dir) {
