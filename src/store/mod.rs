@@ -12,6 +12,11 @@
 //!   tmp/                    temp files; anything here is incomplete and ignored by readers
 //!   lock                    advisory lock: writers share it, gc takes it exclusively
 //! ```
+//!
+//! The local backend is written on `std::fs` rather than `object_store`'s `LocalFileSystem`
+//! because refs need a conditional update (compare-and-swap), which that backend does not
+//! implement (`PutMode::Update`), and the loader needs a plain file to memory-map. Remote
+//! backends wrap `object_store` behind this same API and materialize objects into `cache/`.
 
 mod fsutil;
 mod maintenance;
