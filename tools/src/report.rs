@@ -66,7 +66,7 @@ pub fn info_text(store: &Store, id: &VersionId, m: &Manifest) -> String {
         "generator {} ({}), weights {}, trained on {}\n",
         g.name,
         g.architecture,
-        g.weights_blake3.as_deref().unwrap_or("-"),
+        g.weights_blake3.map(|w| w.to_hex()).unwrap_or_else(|| "-".into()),
         g.trained_on
             .map(|t| t.to_hex())
             .unwrap_or_else(|| "-".into())

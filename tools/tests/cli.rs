@@ -1,0 +1,280 @@
+//! Integration tests of the `porepatch` binary: what a user types and what they see (help,
+//! Table-2 output, exit codes), plus determinism and gc/verify end to end through the CLI.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use serde_json::Value;
+
+/// Fixed so that two demo runs record the same `created` time and hence the same version id.
+const EPOCH: &str = "1700000000";
+
+/// A tiny demo: 4 subjects so one lands in the test split (pairs are drawn), a few labels so
+/// each run takes milliseconds.
+const DEMO: &[&str] = &["--subjects", "4", "--labels", "30", "--views", "3"];
+
+fn porepatch(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_porepatch"))
+        .args(args)
+        .env("SOURCE_DATE_EPOCH", EPOCH)
+        .output()
+        .expect("spawn porepatch")
+}
+
+fn stdout(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+/// Runs a command that must succeed and returns its stdout.
+fn ok(args: &[&str]) -> String {
+    let o = porepatch(args);
+    assert!(
+        o.status.success(),
+        "porepatch {args:?} failed ({:?})\nstdout:\n{}\nstderr:\n{}",
+        o.status,
+        stdout(&o),
+        stderr(&o)
+    );
+    stdout(&o)
+}
+
+/// Runs a command that must fail with `code` and returns its stderr.
+fn fails(code: i32, args: &[&str]) -> String {
+    let o = porepatch(args);
+    assert_eq!(
+        o.status.code(),
+        Some(code),
+        "porepatch {args:?}\nstdout:\n{}\nstderr:\n{}",
+        stdout(&o),
+        stderr(&o)
+    );
+    stderr(&o)
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().expect("temp paths are UTF-8")
+}
+
+/// Writes a demo version into `store` under `reference` and returns demo's stdout.
+fn demo(store: &Path, reference: &str, seed: &str) -> String {
+    let mut args = vec![
+        "demo",
+        "--out",
+        s(store),
+        "--ref",
+        reference,
+        "--seed",
+        seed,
+    ];
+    args.extend_from_slice(DEMO);
+    ok(&args)
+}
+
+fn info_json(store: &Path, reference: &str) -> Value {
+    let text = ok(&["info", s(store), reference, "--json"]);
+    serde_json::from_str(&text).unwrap_or_else(|e| panic!("info --json is not JSON: {e}\n{text}"))
+}
+
+fn version_of(store: &Path, reference: &str) -> String {
+    info_json(store, reference)["version"]
+        .as_str()
+        .expect("info --json has a version string")
+        .to_string()
+}
+
+fn object_files(store: &Path) -> Vec<PathBuf> {
+    let mut out = Vec::new();
+    for prefix in std::fs::read_dir(store.join("objects")).unwrap() {
+        for entry in std::fs::read_dir(prefix.unwrap().path()).unwrap() {
+            out.push(entry.unwrap().path());
+        }
+    }
+    out.sort();
+    out
+}
+
+/// The first number of a gc report field, e.g. `removed` in "kept 9 objects, removed 3 (...)".
+fn gc_count(report: &str, word: &str) -> u64 {
+    let mut words = report.split_whitespace();
+    words
+        .find(|w| *w == word)
+        .unwrap_or_else(|| panic!("no {word:?} in {report:?}"));
+    words
+        .next()
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no count after {word:?} in {report:?}"))
+}
+
+#[test]
+fn every_subcommand_has_help_with_an_example() {
+    for sub in ["info", "log", "verify", "gc", "demo"] {
+        let text = ok(&[sub, "--help"]);
+        assert!(
+            text.contains("Example"),
+            "{sub} --help lacks an example:\n{text}"
+        );
+        assert!(
+            text.contains(&format!("porepatch {sub}")),
+            "{sub} --help:\n{text}"
+        );
+    }
+    let top = ok(&["--help"]);
+    for sub in ["info", "log", "verify", "gc", "demo"] {
+        assert!(top.contains(sub), "--help does not list {sub}:\n{top}");
+    }
+}
+
+#[test]
+fn demo_creates_a_store_and_prints_table_two() {
+    let dir = tempfile::tempdir().unwrap();
+    let store = dir.path().join("new-store");
+    let out = demo(&store, "demo", "1");
+    assert!(out.contains("Dense points"), "{out}");
+    assert!(out.contains("Total patches"), "{out}");
+    let canonical = std::fs::canonicalize(&store).unwrap();
+    assert!(out.contains(s(&canonical)), "store path missing:\n{out}");
+    assert!(store.join("porepatch-store.json").is_file());
+    assert!(store.join("refs").join("demo").is_file());
+}
+
+#[test]
+fn info_text_and_json_agree_on_stats() {
+    let dir = tempfile::tempdir().unwrap();
+    let store = dir.path().join("store");
+    demo(&store, "demo", "1");
+    let json = info_json(&store, "demo");
+    let text = ok(&["info", s(&store), "demo"]);
+
+    let version = json["version"].as_str().unwrap();
+    assert!(
+        text.starts_with(&format!("version   {version}\n")),
+        "{text}"
+    );
+
+    // The Table-2 row is the line after the header; its last six columns are the numbers.
+    let lines: Vec<&str> = text.lines().collect();
+    let header = lines
+        .iter()
+        .position(|l| l.contains("Dense points"))
+        .expect("header");
+    let cells: Vec<&str> = lines[header + 1].split_whitespace().collect();
+    let row: Vec<u64> = cells[cells.len() - 6..]
+        .iter()
+        .map(|n| n.replace(',', "").parse().expect("numeric Table-2 cell"))
+        .collect();
+    let st = &json["manifest"]["stats"];
+    let want: Vec<u64> = [
+        "subjects_ok",
+        "subjects_failed",
+        "dense_points",
+        "patches_total",
+        "patches_train",
+        "patches_test",
+    ]
+    .iter()
+    .map(|k| st[*k].as_u64().unwrap_or_else(|| panic!("stats.{k}")))
+    .collect();
+    assert_eq!(
+        row,
+        want,
+        "text row {:?} vs JSON stats {st}",
+        lines[header + 1]
+    );
+    assert_eq!(want[3], 4 * 30 * 3, "demo shape");
+}
+
+#[test]
+fn log_lists_the_version_with_its_ref() {
+    let dir = tempfile::tempdir().unwrap();
+    let store = dir.path().join("store");
+    demo(&store, "demo", "1");
+    let version = version_of(&store, "demo");
+    let log = ok(&["log", s(&store)]);
+    let lines: Vec<&str> = log.lines().collect();
+    assert_eq!(lines.len(), 1, "{log}");
+    assert!(lines[0].starts_with(&version[..12]), "{log}");
+    assert!(lines[0].ends_with("<- demo"), "{log}");
+}
+
+#[test]
+fn demo_is_deterministic_and_gc_keeps_reachable_objects() {
+    let dir = tempfile::tempdir().unwrap();
+    let (a, b) = (dir.path().join("a"), dir.path().join("b"));
+    demo(&a, "demo", "1");
+    demo(&b, "demo", "1");
+    let id = version_of(&a, "demo");
+    assert_eq!(
+        id,
+        version_of(&b, "demo"),
+        "same inputs, different version ids"
+    );
+
+    // Re-running into the same store changes nothing and leaves nothing for gc.
+    let before = object_files(&a);
+    demo(&a, "demo", "1");
+    assert_eq!(version_of(&a, "demo"), id);
+    assert_eq!(object_files(&a), before);
+    let report = ok(&["gc", s(&a)]);
+    assert_eq!(gc_count(&report, "removed"), 0, "{report}");
+    assert_eq!(gc_count(&report, "kept"), before.len() as u64, "{report}");
+    assert_eq!(object_files(&a), before);
+    ok(&["verify", s(&a)]);
+}
+
+#[test]
+fn gc_removes_objects_no_ref_reaches() {
+    let dir = tempfile::tempdir().unwrap();
+    let store = dir.path().join("store");
+    demo(&store, "demo", "1");
+    let kept_objects = object_files(&store);
+    demo(&store, "other", "2");
+    let orphan = version_of(&store, "other");
+    assert_ne!(orphan, version_of(&store, "demo"));
+    // The CLI cannot delete a ref, so re-point "other" at the seed-1 version instead: the
+    // seed-2 version's objects become unreachable.
+    demo(&store, "other", "1");
+    assert_eq!(version_of(&store, "other"), version_of(&store, "demo"));
+
+    let report = ok(&["gc", s(&store)]);
+    assert!(gc_count(&report, "removed") > 0, "{report}");
+    assert_eq!(
+        object_files(&store),
+        kept_objects,
+        "gc must keep exactly the reachable set"
+    );
+    let orphan_path = store.join("objects").join(&orphan[..2]).join(&orphan[2..]);
+    assert!(!orphan_path.exists(), "unreachable manifest survived gc");
+    let verify = ok(&["verify", s(&store)]);
+    assert!(verify.starts_with("ok"), "{verify}");
+}
+
+#[test]
+fn info_on_a_missing_ref_fails_with_not_found() {
+    let dir = tempfile::tempdir().unwrap();
+    let store = dir.path().join("store");
+    demo(&store, "demo", "1");
+    let err = fails(2, &["info", s(&store), "no-such-ref"]);
+    assert!(err.contains("not found"), "{err}");
+    assert!(err.contains("no-such-ref"), "{err}");
+}
+
+#[test]
+fn info_on_a_directory_that_is_not_a_store_fails() {
+    let dir = tempfile::tempdir().unwrap();
+    let err = fails(2, &["info", s(dir.path())]);
+    assert!(err.starts_with("error:"), "{err}");
+    assert!(err.contains("not a usable PorePatch store"), "{err}");
+}
+
+#[test]
+fn ref_names_cannot_escape_the_store() {
+    let dir = tempfile::tempdir().unwrap();
+    let store = dir.path().join("store");
+    demo(&store, "demo", "1");
+    let err = fails(2, &["info", s(&store), "../../etc/passwd"]);
+    assert!(err.contains("invalid ref name"), "{err}");
+}
