@@ -247,7 +247,5 @@ pub fn write_procedural_version(
         },
         created: None,
     };
-    let id = writer.commit(options, progress)?;
-    store.set_ref(ref_name, &id, RefExpect::Any)?;
-    Ok(id)
+    writer.commit_to_ref(options, ref_name, RefExpect::Any, progress)
 }

@@ -222,10 +222,11 @@ impl Manifest {
         // Format and feature checks come first so that a newer manifest whose other fields no
         // longer match this reader's schema is reported as "newer", not as "malformed".
         check_format(id, &value)?;
+        // serde_path_to_error names the member that is missing or of the wrong type.
         let manifest: Manifest =
-            serde_json::from_value(value).map_err(|e| Error::InvalidManifest {
+            serde_path_to_error::deserialize(value).map_err(|e| Error::InvalidManifest {
                 id: id.to_string(),
-                reason: e.to_string(),
+                reason: format!("member `{}`: {}", e.path(), e.inner()),
             })?;
         manifest.validate(id)?;
         Ok(manifest)
@@ -237,6 +238,24 @@ impl Manifest {
             id: id.to_string(),
             reason,
         };
+        check_created(&self.created).map_err(&bad)?;
+        for (member, value) in [
+            ("dataset", &self.dataset),
+            ("label", &self.label),
+            ("provenance.generator.name", &self.provenance.generator.name),
+        ] {
+            if value.is_empty() {
+                return Err(bad(format!(
+                    "{member} is empty: must be a non-empty string"
+                )));
+            }
+        }
+        let threshold = self.provenance.anchor_threshold_px;
+        if !threshold.is_finite() || threshold < 0.0 {
+            return Err(bad(format!(
+                "provenance.anchor_threshold_px = {threshold}: must be a finite number >= 0"
+            )));
+        }
         if self.provenance.patch_size as usize != PATCH_SIZE {
             return Err(bad(format!(
                 "provenance.patch_size = {}: format 1 requires {PATCH_SIZE}",
@@ -318,6 +337,25 @@ impl Manifest {
             )));
         }
         Ok(())
+    }
+}
+
+/// Checks `created` is `YYYY-MM-DDTHH:MM:SSZ` (SPEC.md §5.3) and a real date and time.
+fn check_created(created: &str) -> std::result::Result<(), String> {
+    let shape_ok = created.len() == 20
+        && created.bytes().enumerate().all(|(i, b)| match i {
+            4 | 7 => b == b'-',
+            10 => b == b'T',
+            13 | 16 => b == b':',
+            19 => b == b'Z',
+            _ => b.is_ascii_digit(),
+        });
+    if shape_ok && humantime::parse_rfc3339(created).is_ok() {
+        Ok(())
+    } else {
+        Err(format!(
+            "created = {created:?}: must be a UTC time YYYY-MM-DDTHH:MM:SSZ"
+        ))
     }
 }
 

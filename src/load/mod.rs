@@ -186,7 +186,8 @@ impl Dataset {
         self.label_offsets.len() - 1
     }
 
-    /// Heap bytes held by the index (CSR, shard table, subject ranges): ≤ 20 bytes per patch.
+    /// Heap bytes held by the index: 4 bytes per patch and per label (CSR), plus about 600 bytes
+    /// per shard and a range per subject — well under 20 bytes per patch at any realistic size.
     pub fn index_bytes(&self) -> usize {
         self.order.capacity() * 4
             + self.label_offsets.capacity() * 4

@@ -321,9 +321,9 @@ impl Store {
 
     /// Deletes every object not reachable from a ref (through manifests and their parents), all
     /// temp files, and unreachable cache entries. Needs the store to itself: fails with
-    /// [`Error::StoreBusy`] while a writer holds the store lock.
+    /// [`Error::StoreBusy`] while a writer, ref update or cache fill holds the store lock.
     pub fn gc(&self) -> Result<GcReport> {
-        let _lock = self.lock(true)?;
+        let _lock = self.lock_exclusive()?;
         let marked = self.mark()?;
         let mut report = GcReport::default();
         let (objects, _) = list_fanout(&self.root.join("objects"))?;

@@ -228,24 +228,26 @@ impl Store {
         self.object_path(id).is_file()
     }
 
-    /// Takes the store lock shared (writers) or exclusive (gc). Released when the file drops.
-    pub(crate) fn lock(&self, exclusive: bool) -> Result<File> {
+    /// Takes the store lock shared, waiting while `gc` runs. Everything that writes into `tmp/`
+    /// or leaves objects unreferenced for a while holds it, so `gc` never deletes a temp file in
+    /// use or a version about to get its ref. Released when the file drops.
+    pub(crate) fn lock_shared(&self) -> Result<File> {
         let path = self.root.join("lock");
         let file = fsutil::lock_file(&path)?;
-        let result = if exclusive {
-            file.try_lock()
-        } else {
-            file.try_lock_shared()
-        };
-        match result {
+        file.lock_shared().map_err(|e| Error::io(&path, e))?;
+        Ok(file)
+    }
+
+    /// Takes the store lock exclusively without waiting (for `gc`).
+    pub(crate) fn lock_exclusive(&self) -> Result<File> {
+        let path = self.root.join("lock");
+        let file = fsutil::lock_file(&path)?;
+        match file.try_lock() {
             Ok(()) => Ok(file),
             Err(std::fs::TryLockError::WouldBlock) => Err(Error::StoreBusy {
                 path: self.root.clone(),
-                reason: if exclusive {
-                    "a writer is active (gc needs the store to itself)".into()
-                } else {
-                    "gc is running".into()
-                },
+                reason: "a writer or reader holds the store lock (gc needs the store to itself)"
+                    .into(),
             }),
             Err(std::fs::TryLockError::Error(e)) => Err(Error::io(path, e)),
         }
@@ -266,6 +268,7 @@ impl Store {
         kind: ObjectKind,
         write: &mut dyn FnMut(&mut dyn Write) -> Result<()>,
     ) -> Result<ObjectRef> {
+        let _lock = self.lock_shared()?;
         let temp = temp_path(&self.tmp_dir(), "obj");
         let result = self.write_temp_object(&temp, write);
         let (hash, raw_size) = match result {
@@ -476,6 +479,7 @@ impl Store {
     }
 
     fn materialize(&self, obj: &ObjectRef, target: &Path) -> Result<()> {
+        let _lock = self.lock_shared()?;
         let temp = temp_path(&self.tmp_dir(), "cache");
         let result = (|| {
             let file = fsutil::create_new(&temp)?;
@@ -573,6 +577,7 @@ impl Store {
     /// a lock on `refs/.lock`, then temp + fsync + rename). The version's manifest must exist.
     pub fn set_ref(&self, name: &str, version: &VersionId, expect: RefExpect) -> Result<()> {
         let path = self.ref_path(name)?;
+        let _store_lock = self.lock_shared()?;
         if !self.contains(version) {
             return Err(Error::ObjectMissing {
                 id: version.to_hex(),

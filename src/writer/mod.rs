@@ -25,7 +25,7 @@ use crate::format::{
     TableKind, VersionId, PATCH_BYTES,
 };
 use crate::progress::Progress;
-use crate::store::{temp_path, Store};
+use crate::store::{temp_path, RefExpect, Store};
 
 /// Default shard size cap (SPEC.md §3.2).
 pub const DEFAULT_SHARD_BYTES: u64 = 256 << 20;
@@ -151,7 +151,7 @@ pub fn check_subject_id(id: &str) -> Result<()> {
 impl<'s> VersionWriter<'s> {
     /// Starts a version in `store`.
     pub fn new(store: &'s Store) -> Result<Self> {
-        let lock = store.lock(false)?;
+        let lock = store.lock_shared()?;
         let stage_dir = temp_path(&store.tmp_dir(), "stage");
         fs::create_dir_all(&stage_dir).map_err(|e| Error::io(&stage_dir, e))?;
         Ok(VersionWriter {
@@ -330,8 +330,28 @@ impl<'s> VersionWriter<'s> {
         Ok(())
     }
 
+    /// Commits (see [`VersionWriter::commit`]) and points ref `name` at the new version under
+    /// `expect`, still holding the store lock, so `gc` cannot remove the version in between.
+    pub fn commit_to_ref(
+        self,
+        options: CommitOptions,
+        name: &str,
+        expect: RefExpect,
+        progress: &dyn Progress,
+    ) -> Result<VersionId> {
+        let store = self.store;
+        crate::store::check_ref_name(name)?;
+        let lock = store.lock_shared()?;
+        let id = self.commit(options, progress)?;
+        store.set_ref(name, &id, expect)?;
+        drop(lock);
+        Ok(id)
+    }
+
     /// Writes shards, tables and the manifest; returns the version id. Does not touch refs
-    /// (see [`Store::set_ref`]), so a crash here leaves every ref as it was.
+    /// (see [`VersionWriter::commit_to_ref`]), so a crash here leaves every ref as it was. The
+    /// new version is unreferenced once this returns: a concurrent `gc` may remove it before a
+    /// later [`Store::set_ref`].
     pub fn commit(self, options: CommitOptions, progress: &dyn Progress) -> Result<VersionId> {
         let store = self.store;
         // Plan: dataset-wide label and patch offsets in subject-id order.

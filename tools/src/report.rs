@@ -8,7 +8,7 @@ fn thousands(n: u64) -> String {
     let s = n.to_string();
     let mut out = String::new();
     for (i, c) in s.chars().enumerate() {
-        if i > 0 && (s.len() - i) % 3 == 0 {
+        if i > 0 && (s.len() - i).is_multiple_of(3) {
             out.push(',');
         }
         out.push(c);
@@ -66,7 +66,9 @@ pub fn info_text(store: &Store, id: &VersionId, m: &Manifest) -> String {
         "generator {} ({}), weights {}, trained on {}\n",
         g.name,
         g.architecture,
-        g.weights_blake3.map(|w| w.to_hex()).unwrap_or_else(|| "-".into()),
+        g.weights_blake3
+            .map(|w| w.to_hex())
+            .unwrap_or_else(|| "-".into()),
         g.trained_on
             .map(|t| t.to_hex())
             .unwrap_or_else(|| "-".into())
