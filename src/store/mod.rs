@@ -19,13 +19,18 @@
 //! backends wrap `object_store` behind this same API and materialize objects into `cache/`.
 
 mod fsutil;
-mod maintenance;
+mod gc;
+mod reach;
+mod refs;
+mod verify;
 
 use std::fs::{self, File};
 use std::io::{BufWriter, Read, Write};
 use std::path::{Path, PathBuf};
 
-pub use maintenance::{GcReport, Problem, VerifyReport};
+pub use gc::GcReport;
+pub use refs::check_ref_name;
+pub use verify::{Problem, VerifyReport};
 
 use crate::error::{Error, Result};
 use crate::format::manifest::Manifest;
@@ -84,25 +89,6 @@ pub enum RefExpect {
 pub struct Store {
     root: PathBuf,
     encoding: Encoding,
-}
-
-/// Checks a ref name: 1–128 characters of `A–Z a–z 0–9 . _ -`, not starting with `.` or `-`.
-pub fn check_ref_name(name: &str) -> Result<()> {
-    let ok_char = |c: char| c.is_ascii_alphanumeric() || matches!(c, '.' | '_' | '-');
-    let ok = !name.is_empty()
-        && name.len() <= 128
-        && name.chars().all(ok_char)
-        && !name.starts_with('.')
-        && !name.starts_with('-');
-    if ok {
-        Ok(())
-    } else {
-        Err(Error::InvalidName {
-            what: "ref name",
-            value: name.chars().take(200).collect(),
-            rule: "1-128 characters of A-Z a-z 0-9 . _ -, not starting with '.' or '-'",
-        })
-    }
 }
 
 impl Store {
@@ -435,46 +421,25 @@ impl Store {
     /// Raw store: the object file itself, size-checked; with `verify`, also hash-checked.
     /// Zstd store: a copy materialized once into `cache/` (always hash-verified when made).
     pub fn raw_file(&self, obj: &ObjectRef, verify: bool) -> Result<PathBuf> {
-        let (path, check_hash) = match self.encoding {
-            Encoding::Raw => (self.object_path(&obj.id), verify),
+        let path = match self.encoding {
+            Encoding::Raw => self.object_path(&obj.id),
             Encoding::Zstd => {
                 let cached = self.cache_path(&obj.id);
                 if !cached.is_file() {
+                    // Materializing verifies the hash of every byte it writes.
                     self.materialize(obj, &cached)?;
                     return Ok(cached);
                 }
-                (cached, verify)
+                cached
             }
         };
-        let meta = fs::metadata(&path).map_err(|e| {
-            if is_not_found(&e) {
-                Error::ObjectMissing {
-                    id: obj.id.to_hex(),
-                    kind: obj.kind.to_string(),
-                    store: self.root.clone(),
-                }
-            } else {
-                Error::io(&path, e)
-            }
-        })?;
-        if meta.len() != obj.raw_size {
-            return Err(Error::SizeMismatch {
-                id: obj.id.to_hex(),
-                kind: obj.kind.to_string(),
-                expected: obj.raw_size,
-                actual: meta.len(),
-            });
-        }
-        if check_hash {
-            let actual = maintenance::hash_file(&path)?;
-            if actual != obj.id {
-                return Err(Error::HashMismatch {
-                    id: obj.id.to_hex(),
-                    kind: obj.kind.to_string(),
-                    actual: actual.to_hex(),
-                });
-            }
-        }
+        self.check_raw_file(
+            &path,
+            &obj.id,
+            obj.kind.as_str(),
+            Some(obj.raw_size),
+            verify,
+        )?;
         Ok(path)
     }
 
@@ -513,98 +478,5 @@ impl Store {
     pub fn put_manifest(&self, manifest: &Manifest) -> Result<VersionId> {
         let bytes = manifest.to_canonical_json()?;
         Ok(self.put(ObjectKind::Manifest, &bytes)?.id)
-    }
-
-    fn ref_path(&self, name: &str) -> Result<PathBuf> {
-        check_ref_name(name)?;
-        Ok(self.root.join("refs").join(name))
-    }
-
-    /// The version a ref holds, or `None` if the ref does not exist.
-    pub fn read_ref(&self, name: &str) -> Result<Option<VersionId>> {
-        let path = self.ref_path(name)?;
-        match fs::read_to_string(&path) {
-            Ok(text) => ObjectId::parse(text.trim_end_matches('\n'))
-                .map(Some)
-                .map_err(|_| Error::InvalidStore {
-                    path: path.clone(),
-                    reason: format!(
-                        "ref file holds {:?}, not a version id",
-                        text.chars().take(80).collect::<String>()
-                    ),
-                }),
-            Err(e) if is_not_found(&e) => Ok(None),
-            Err(e) => Err(Error::io(&path, e)),
-        }
-    }
-
-    /// Resolves a ref name or a full 64-hex version id to a version id held in this store.
-    pub fn resolve(&self, name_or_id: &str) -> Result<VersionId> {
-        if let Ok(id) = ObjectId::parse(name_or_id) {
-            if self.contains(&id) {
-                return Ok(id);
-            }
-        }
-        match self.read_ref(name_or_id)? {
-            Some(id) => Ok(id),
-            None => Err(Error::RefNotFound {
-                name: name_or_id.to_string(),
-                store: self.root.clone(),
-            }),
-        }
-    }
-
-    /// All refs, sorted by name.
-    pub fn refs(&self) -> Result<Vec<(String, VersionId)>> {
-        let dir = self.root.join("refs");
-        let entries = fs::read_dir(&dir).map_err(|e| Error::io(&dir, e))?;
-        let mut out = Vec::new();
-        for entry in entries {
-            let entry = entry.map_err(|e| Error::io(&dir, e))?;
-            let name = entry.file_name().to_string_lossy().to_string();
-            if check_ref_name(&name).is_err() {
-                continue; // lock file and temp names are not refs
-            }
-            if let Some(id) = self.read_ref(&name)? {
-                out.push((name, id));
-            }
-        }
-        out.sort();
-        Ok(out)
-    }
-
-    /// Points ref `name` at `version` if it currently satisfies `expect` (compare-and-swap under
-    /// a lock on `refs/.lock`, then temp + fsync + rename). The version's manifest must exist.
-    pub fn set_ref(&self, name: &str, version: &VersionId, expect: RefExpect) -> Result<()> {
-        let path = self.ref_path(name)?;
-        let _store_lock = self.lock_shared()?;
-        if !self.contains(version) {
-            return Err(Error::ObjectMissing {
-                id: version.to_hex(),
-                kind: ObjectKind::Manifest.to_string(),
-                store: self.root.clone(),
-            });
-        }
-        let lock_path = self.root.join("refs").join(".lock");
-        let lock = fsutil::lock_file(&lock_path)?;
-        lock.lock().map_err(|e| Error::io(&lock_path, e))?;
-        let current = self.read_ref(name)?;
-        let ok = match expect {
-            RefExpect::Any => true,
-            RefExpect::Absent => current.is_none(),
-            RefExpect::Is(v) => current == Some(v),
-        };
-        if !ok {
-            let show = |v: Option<VersionId>| v.map_or("<absent>".to_string(), |v| v.to_hex());
-            return Err(Error::RefConflict {
-                name: name.to_string(),
-                expected: match expect {
-                    RefExpect::Is(v) => v.to_hex(),
-                    _ => "<absent>".into(),
-                },
-                found: show(current),
-            });
-        }
-        fsutil::write_atomic(&self.tmp_dir(), &path, format!("{version}\n").as_bytes())
     }
 }

@@ -222,29 +222,13 @@ impl<'s> VersionWriter<'s> {
                 "an ok subject has at least one point (use add_failed otherwise)",
             ));
         }
-        cameras.sort_by_key(|c| c.image_id);
-        for w in cameras.windows(2) {
-            if w[0].image_id == w[1].image_id {
-                return Err(Error::input(
-                    what("cameras.image_id"),
-                    w[0].image_id,
-                    "duplicate image id",
-                ));
-            }
-        }
+        sort_unique(&mut cameras, |c| u64::from(c.image_id))
+            .map_err(|dup| Error::input(what("cameras.image_id"), dup, "duplicate image id"))?;
         for c in &mut cameras {
             c.subject = id.clone();
         }
-        points.sort_by_key(|p| p.point_id);
-        for w in points.windows(2) {
-            if w[0].point_id == w[1].point_id {
-                return Err(Error::input(
-                    what("points.point_id"),
-                    w[0].point_id,
-                    "duplicate point id",
-                ));
-            }
-        }
+        sort_unique(&mut points, |p| p.point_id)
+            .map_err(|dup| Error::input(what("points.point_id"), dup, "duplicate point id"))?;
         for p in &points {
             if !p.xyz.iter().all(|v| v.is_finite())
                 || !p.normal.iter().all(|v| v.is_finite())
@@ -576,6 +560,15 @@ impl Drop for VersionWriter<'_> {
     fn drop(&mut self) {
         // Staged pixels are temp data; a killed process leaves them for gc instead.
         let _ = fs::remove_dir_all(&self.stage_dir);
+    }
+}
+
+/// Sorts `items` by `key` and returns the first duplicated key as an error.
+fn sort_unique<T>(items: &mut [T], key: impl Fn(&T) -> u64) -> std::result::Result<(), u64> {
+    items.sort_by_key(&key);
+    match items.windows(2).find(|w| key(&w[0]) == key(&w[1])) {
+        Some(w) => Err(key(&w[0])),
+        None => Ok(()),
     }
 }
 

@@ -1,0 +1,122 @@
+//! Refs (SPEC.md §2.5): named pointers to versions, updated by atomic compare-and-swap.
+
+use std::fs;
+use std::path::PathBuf;
+
+use super::{fsutil, is_not_found, RefExpect, Store};
+use crate::error::{Error, Result};
+use crate::format::{ObjectId, ObjectKind, VersionId};
+
+/// Checks a ref name: 1–128 characters of `A–Z a–z 0–9 . _ -`, not starting with `.` or `-`.
+pub fn check_ref_name(name: &str) -> Result<()> {
+    let ok_char = |c: char| c.is_ascii_alphanumeric() || matches!(c, '.' | '_' | '-');
+    let ok = !name.is_empty()
+        && name.len() <= 128
+        && name.chars().all(ok_char)
+        && !name.starts_with('.')
+        && !name.starts_with('-');
+    if ok {
+        Ok(())
+    } else {
+        Err(Error::InvalidName {
+            what: "ref name",
+            value: name.chars().take(200).collect(),
+            rule: "1-128 characters of A-Z a-z 0-9 . _ -, not starting with '.' or '-'",
+        })
+    }
+}
+
+impl Store {
+    fn ref_path(&self, name: &str) -> Result<PathBuf> {
+        check_ref_name(name)?;
+        Ok(self.root.join("refs").join(name))
+    }
+
+    /// The version a ref holds, or `None` if the ref does not exist.
+    pub fn read_ref(&self, name: &str) -> Result<Option<VersionId>> {
+        let path = self.ref_path(name)?;
+        match fs::read_to_string(&path) {
+            Ok(text) => ObjectId::parse(text.trim_end_matches('\n'))
+                .map(Some)
+                .map_err(|_| Error::InvalidStore {
+                    path: path.clone(),
+                    reason: format!(
+                        "ref file holds {:?}, not a version id",
+                        text.chars().take(80).collect::<String>()
+                    ),
+                }),
+            Err(e) if is_not_found(&e) => Ok(None),
+            Err(e) => Err(Error::io(&path, e)),
+        }
+    }
+
+    /// Resolves a ref name or a full 64-hex version id to a version id held in this store.
+    pub fn resolve(&self, name_or_id: &str) -> Result<VersionId> {
+        if let Ok(id) = ObjectId::parse(name_or_id) {
+            if self.contains(&id) {
+                return Ok(id);
+            }
+        }
+        match self.read_ref(name_or_id)? {
+            Some(id) => Ok(id),
+            None => Err(Error::RefNotFound {
+                name: name_or_id.to_string(),
+                store: self.root.clone(),
+            }),
+        }
+    }
+
+    /// All refs, sorted by name.
+    pub fn refs(&self) -> Result<Vec<(String, VersionId)>> {
+        let dir = self.root.join("refs");
+        let entries = fs::read_dir(&dir).map_err(|e| Error::io(&dir, e))?;
+        let mut out = Vec::new();
+        for entry in entries {
+            let entry = entry.map_err(|e| Error::io(&dir, e))?;
+            let name = entry.file_name().to_string_lossy().to_string();
+            if check_ref_name(&name).is_err() {
+                continue; // lock file and temp names are not refs
+            }
+            if let Some(id) = self.read_ref(&name)? {
+                out.push((name, id));
+            }
+        }
+        out.sort();
+        Ok(out)
+    }
+
+    /// Points ref `name` at `version` if it currently satisfies `expect` (compare-and-swap under
+    /// a lock on `refs/.lock`, then temp + fsync + rename). The version's manifest must exist.
+    pub fn set_ref(&self, name: &str, version: &VersionId, expect: RefExpect) -> Result<()> {
+        let path = self.ref_path(name)?;
+        let _store_lock = self.lock_shared()?;
+        if !self.contains(version) {
+            return Err(Error::ObjectMissing {
+                id: version.to_hex(),
+                kind: ObjectKind::Manifest.to_string(),
+                store: self.root.clone(),
+            });
+        }
+        let lock_path = self.root.join("refs").join(".lock");
+        let lock = fsutil::lock_file(&lock_path)?;
+        lock.lock().map_err(|e| Error::io(&lock_path, e))?;
+        let current = self.read_ref(name)?;
+        let ok = match expect {
+            RefExpect::Any => true,
+            RefExpect::Absent => current.is_none(),
+            RefExpect::Is(v) => current == Some(v),
+        };
+        if !ok {
+            let show = |v: Option<VersionId>| v.map_or("<absent>".to_string(), |v| v.to_hex());
+            return Err(Error::RefConflict {
+                name: name.to_string(),
+                expected: match expect {
+                    RefExpect::Is(v) => v.to_hex(),
+                    _ => "<absent>".into(),
+                },
+                found: show(current),
+            });
+        }
+        fsutil::write_atomic(&self.tmp_dir(), &path, format!("{version}\n").as_bytes())
+    }
+}
