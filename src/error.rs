@@ -132,6 +132,16 @@ pub enum Error {
         /// The rule broken.
         reason: String,
     },
+    /// An input file (COLMAP model, PLY, depth map, subject list, image) that breaks its format.
+    #[error("{file}: {record}: {reason}")]
+    Parse {
+        /// The file.
+        file: PathBuf,
+        /// The record or position (e.g. `camera 3`, `byte 1024`, `line 17`).
+        record: String,
+        /// The rule broken, with the offending value.
+        reason: String,
+    },
     /// A patch index outside the dataset or view.
     #[error("patch index {index} out of range (len {len})")]
     IndexOutOfRange {
@@ -174,6 +184,19 @@ impl Error {
         Error::Io {
             path: path.into(),
             source,
+        }
+    }
+
+    /// An [`Error::Parse`] from displayable parts.
+    pub(crate) fn parse(
+        file: impl Into<PathBuf>,
+        record: impl std::fmt::Display,
+        reason: impl std::fmt::Display,
+    ) -> Self {
+        Error::Parse {
+            file: file.into(),
+            record: record.to_string(),
+            reason: reason.to_string(),
         }
     }
 

@@ -29,12 +29,15 @@
 
 #![warn(missing_docs)]
 
+pub mod build;
+pub mod colmap;
 pub mod error;
 pub mod format;
 pub mod load;
 pub mod procedural;
 pub mod progress;
 pub mod store;
+pub mod synth;
 pub mod writer;
 
 pub use error::{Error, Result};

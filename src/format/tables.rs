@@ -30,7 +30,10 @@ pub enum SubjectStatus {
 }
 
 /// Which split a subject belongs to.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
+#[derive(
+    Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, serde::Serialize, serde::Deserialize,
+)]
+#[serde(rename_all = "lowercase")]
 pub enum Split {
     /// Training subjects.
     Train,
@@ -78,7 +81,7 @@ pub struct SubjectRow {
 }
 
 /// A row of `table:cameras`: one registered image with its COLMAP camera.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct CameraRow {
     /// Subject id.
     pub subject: String,

@@ -31,7 +31,7 @@ use crate::store::{temp_path, RefExpect, Store};
 pub const DEFAULT_SHARD_BYTES: u64 = 256 << 20;
 
 /// A 3D point of a subject, before labels are assigned.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct PointInput {
     /// Id in the subject's dense reconstruction (unique within the subject).
     pub point_id: u64,
@@ -46,7 +46,7 @@ pub struct PointInput {
 }
 
 /// Where one patch of a subject was cut from.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct PatchInput {
     /// The point it shows (must be in the subject's points).
     pub point_id: u64,

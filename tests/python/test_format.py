@@ -57,7 +57,8 @@ def store(tmp_path_factory) -> Path:
         pytest.fail(f"porepatch binary not found at {BIN}: cargo build --release -p porepatch-cli")
     out = tmp_path_factory.mktemp("store") / "demo.pp-store"
     run_cli(
-        "demo", "--out", out, "--subjects", SUBJECTS, "--labels", LABELS, "--views", VIEWS
+        "demo", "--procedural", "--out", out,
+        "--subjects", SUBJECTS, "--labels", LABELS, "--views", VIEWS,
     )
     return out
 

@@ -1,5 +1,6 @@
 //! `porepatch`: a thin command-line layer over the `porepatch` library.
 
+mod build_cmd;
 mod progress;
 mod report;
 
@@ -57,28 +58,45 @@ enum Command {
         /// Store directory.
         store: PathBuf,
     },
-    /// Write a demo version of procedurally generated skin patches and show it.
-    #[command(after_help = "Example:\n  porepatch demo --out /tmp/pp-demo --subjects 8")]
+    /// Build a version from COLMAP workspaces (the paper's ConstructPatchDataset).
+    #[command(
+        after_help = "Example:\n  porepatch synth --out ws\n  porepatch build --workspace ws --store store --ref v1 --generator PSIFT"
+    )]
+    Build(Box<build_cmd::BuildArgs>),
+    /// Generate synthetic multi-view face workspaces (images, sparse model, fused.ply + .vis).
+    #[command(after_help = "Example:\n  porepatch synth --out ws --subjects 4 --seed 7")]
+    Synth(build_cmd::SynthArgs),
+    /// Synthesize 4 small subjects, build v1 from them with PSIFT-style keypoints and show it.
+    #[command(
+        after_help = "Example:\n  porepatch demo --out /tmp/pp-demo\n  porepatch demo --procedural --out /tmp/pp-fast --subjects 8"
+    )]
     Demo {
         /// Store directory to write (created if missing).
         #[arg(long, default_value = "demo-store")]
         out: PathBuf,
+        /// Workspace directory for the synthetic subjects (default: OUT-workspace).
+        #[arg(long)]
+        workspace: Option<PathBuf>,
         /// Ref to point at the new version.
         #[arg(long = "ref", default_value = "demo")]
         reference: String,
         /// Number of subjects.
         #[arg(long, default_value_t = 4)]
         subjects: usize,
-        /// 3D points per subject.
-        #[arg(long, default_value_t = 500)]
-        labels: usize,
-        /// Views (patches) per point, 2-16.
-        #[arg(long, default_value_t = 6)]
-        views: usize,
         /// Seed.
         #[arg(long, default_value_t = 1)]
         seed: u64,
-        /// Create the store zstd-compressed instead of raw.
+        /// Skip synth + build: write procedurally generated patches directly (fast; for format
+        /// tests).
+        #[arg(long)]
+        procedural: bool,
+        /// With --procedural: 3D points per subject.
+        #[arg(long, default_value_t = 500)]
+        labels: usize,
+        /// With --procedural: views (patches) per point, 2-16.
+        #[arg(long, default_value_t = 6)]
+        views: usize,
+        /// With --procedural: create the store zstd-compressed instead of raw.
         #[arg(long)]
         zstd: bool,
     },
@@ -179,33 +197,73 @@ fn run(cli: Cli) -> porepatch::Result<ExitCode> {
                 rep.cache_removed
             );
         }
+        Command::Build(args) => {
+            let start = std::time::Instant::now();
+            let report = build_cmd::run_build(&args)?;
+            let store = Store::open(&args.store)?;
+            let manifest = store.manifest(&report.version)?;
+            print!("{}", report::info_text(&store, &report.version, &manifest));
+            print!(
+                "\n{}",
+                build_cmd::build_summary(&report, start.elapsed().as_secs_f64())
+            );
+        }
+        Command::Synth(args) => {
+            let summary = build_cmd::run_synth(&args)?;
+            println!(
+                "wrote {} synthetic subjects to {} (subject list: {})",
+                summary.subjects.len(),
+                args.out.display(),
+                args.out.join("subjects.toml").display()
+            );
+        }
         Command::Demo {
             out,
+            workspace,
             reference,
             subjects,
+            seed,
+            procedural,
             labels,
             views,
-            seed,
             zstd,
         } => {
-            let store = if zstd {
-                Store::create(&out, Encoding::Zstd)?
-            } else {
-                Store::open_or_create(&out)?
-            };
-            let spec = ProceduralSpec {
-                subjects,
-                labels_per_subject: labels,
-                views,
-                test_every: 4,
-                seed,
-            };
             let start = std::time::Instant::now();
-            let bar = progress::Bar::new();
-            let id = write_procedural_version(&store, &spec, &reference, &bar as &dyn Progress)?;
-            drop(bar);
+            let (store, id, summary) = if procedural {
+                let store = if zstd {
+                    Store::create(&out, Encoding::Zstd)?
+                } else {
+                    Store::open_or_create(&out)?
+                };
+                let spec = ProceduralSpec {
+                    subjects,
+                    labels_per_subject: labels,
+                    views,
+                    test_every: 4,
+                    seed,
+                };
+                let bar = progress::Bar::new();
+                let id =
+                    write_procedural_version(&store, &spec, &reference, &bar as &dyn Progress)?;
+                drop(bar);
+                (store, id, String::new())
+            } else {
+                let workspace = workspace
+                    .unwrap_or_else(|| PathBuf::from(format!("{}-workspace", out.display())));
+                let report = build_cmd::run_demo(&out, &workspace, &reference, subjects, seed)?;
+                let summary = build_cmd::build_summary(&report, start.elapsed().as_secs_f64());
+                (
+                    Store::open(&out)?,
+                    report.version,
+                    format!(
+                        "\nsynthetic workspace at {}\n{summary}",
+                        workspace.display()
+                    ),
+                )
+            };
             let manifest = store.manifest(&id)?;
             print!("{}", report::info_text(&store, &id, &manifest));
+            print!("{summary}");
             let ds = Dataset::open(&store, &reference)?;
             println!(
                 "\nwrote {} patches in {:.1} s; store at {} (ref {reference}); index {} bytes ({:.1} B/patch)",

@@ -63,6 +63,7 @@ fn s(p: &Path) -> &str {
 fn demo(store: &Path, reference: &str, seed: &str) -> String {
     let mut args = vec![
         "demo",
+        "--procedural",
         "--out",
         s(store),
         "--ref",

@@ -1,0 +1,268 @@
+//! `porepatch build`, `porepatch synth` and the synth → build demo.
+
+use std::path::{Path, PathBuf};
+
+use clap::Args;
+use porepatch::build::pipeline::PipelineOptions;
+use porepatch::build::subjects::read_subjects;
+use porepatch::build::timing::Stage;
+use porepatch::build::version::{build_version, BuildOptions, BuildReport};
+use porepatch::format::manifest::Generator;
+use porepatch::synth::{generate_workspace, SynthOptions};
+use porepatch::{ObjectId, RefExpect, Result, Store};
+
+use crate::progress::Bar;
+
+/// Options of `porepatch build`.
+#[derive(Args, Debug)]
+pub struct BuildArgs {
+    /// Workspace root holding `subjects.toml` (or pass --subjects).
+    #[arg(long)]
+    pub workspace: PathBuf,
+    /// Store to write (created if missing).
+    #[arg(long)]
+    pub store: PathBuf,
+    /// Ref to point at the new version.
+    #[arg(long = "ref")]
+    pub reference: String,
+    /// Subject list (default: WORKSPACE/subjects.toml).
+    #[arg(long)]
+    pub subjects: Option<PathBuf>,
+    /// Version label.
+    #[arg(long, default_value = "v1")]
+    pub label: String,
+    /// Dataset name.
+    #[arg(long, default_value = "PorePatch")]
+    pub dataset: String,
+    /// Source data set recorded in the provenance.
+    #[arg(long, default_value = "NeRSemble")]
+    pub source_dataset: String,
+    /// Generating descriptor name.
+    #[arg(long, default_value = "PSIFT")]
+    pub generator: String,
+    /// Generating descriptor architecture.
+    #[arg(long, default_value = "handcrafted")]
+    pub generator_arch: String,
+    /// Weights file of the generating descriptor (hashed with BLAKE3).
+    #[arg(long)]
+    pub generator_weights: Option<PathBuf>,
+    /// Ref or version id the descriptor was trained on (in this store).
+    #[arg(long)]
+    pub trained_on: Option<String>,
+    /// Parent version (ref or id in this store); repeatable.
+    #[arg(long)]
+    pub parent: Vec<String>,
+    /// Anchor threshold in pixels.
+    #[arg(long, default_value_t = 5.0)]
+    pub anchor_threshold: f64,
+    /// Minimum views per point.
+    #[arg(long, default_value_t = 2)]
+    pub min_views: usize,
+    /// Subjects with fewer dense points fail.
+    #[arg(long, default_value_t = 100)]
+    pub min_dense_points: usize,
+    /// DoG contrast threshold (intensities in [0, 1]).
+    #[arg(long)]
+    pub contrast_threshold: Option<f32>,
+    /// Verification pairs over the test split.
+    #[arg(long, default_value_t = 100_000)]
+    pub pairs: usize,
+    /// Pair seed.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Recompute every subject (ignore and do not fill the build cache).
+    #[arg(long)]
+    pub no_cache: bool,
+    /// Only update the ref if it currently holds this version id (compare-and-swap).
+    #[arg(long)]
+    pub expect: Option<String>,
+}
+
+fn resolve(store: &Store, name: &str) -> Result<ObjectId> {
+    store.resolve(name)
+}
+
+/// Runs `porepatch build`.
+pub fn run_build(args: &BuildArgs) -> Result<BuildReport> {
+    let store = Store::open_or_create(&args.store)?;
+    let list = args
+        .subjects
+        .clone()
+        .unwrap_or_else(|| args.workspace.join("subjects.toml"));
+    let specs = read_subjects(&list)?;
+    let weights = match &args.generator_weights {
+        Some(path) => {
+            let bytes = std::fs::read(path).map_err(|e| porepatch::Error::Io {
+                path: path.clone(),
+                source: e,
+            })?;
+            Some(ObjectId::of(&bytes))
+        }
+        None => None,
+    };
+    let trained_on = args
+        .trained_on
+        .as_deref()
+        .map(|r| resolve(&store, r))
+        .transpose()?;
+    let parents = args
+        .parent
+        .iter()
+        .map(|r| resolve(&store, r))
+        .collect::<Result<Vec<_>>>()?;
+    let mut pipeline = PipelineOptions {
+        anchor_threshold_px: args.anchor_threshold,
+        min_views: args.min_views,
+        min_dense_points: args.min_dense_points,
+        ..Default::default()
+    };
+    if let Some(c) = args.contrast_threshold {
+        pipeline.dog.contrast_threshold = c;
+    }
+    let options = BuildOptions {
+        pipeline,
+        dataset: args.dataset.clone(),
+        label: args.label.clone(),
+        generator: Generator {
+            name: args.generator.clone(),
+            architecture: args.generator_arch.clone(),
+            weights_blake3: weights,
+            trained_on,
+        },
+        source_dataset: args.source_dataset.clone(),
+        parents,
+        pairs: args.pairs,
+        pair_seed: args.seed,
+        use_cache: !args.no_cache,
+        ..Default::default()
+    };
+    let expect = match &args.expect {
+        Some(id) => RefExpect::Is(ObjectId::parse(id)?),
+        None => RefExpect::Any,
+    };
+    let bar = Bar::new();
+    let report = build_version(&store, &specs, &options, &args.reference, expect, &bar)?;
+    drop(bar);
+    Ok(report)
+}
+
+/// A one-paragraph summary of a build.
+pub fn build_summary(report: &BuildReport, wall: f64) -> String {
+    let mut out = format!(
+        "built {} patches in {wall:.1} s ({:.0} patches/s): {} subjects computed, {} from cache, {} failed\n",
+        report.patches,
+        report.patches as f64 / wall.max(1e-9),
+        report.computed,
+        report.cached,
+        report.failed.len()
+    );
+    for (id, reason) in &report.failed {
+        out += &format!("  failed {id}: {reason}\n");
+    }
+    let stages: Vec<String> = Stage::ALL
+        .iter()
+        .map(|s| format!("{} {:.2}s", s.name(), report.timings.get(*s).as_secs_f64()))
+        .collect();
+    out += &format!("stage times (summed over threads): {}\n", stages.join(", "));
+    out
+}
+
+/// Options of `porepatch synth`.
+#[derive(Args, Debug)]
+pub struct SynthArgs {
+    /// Workspace directory to write.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Number of subjects.
+    #[arg(long, default_value_t = 4)]
+    pub subjects: usize,
+    /// Seed.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Image width.
+    #[arg(long)]
+    pub width: Option<u32>,
+    /// Image height.
+    #[arg(long)]
+    pub height: Option<u32>,
+    /// Dense points per subject.
+    #[arg(long)]
+    pub dense_points: Option<usize>,
+    /// Every k-th subject goes to the test split (0 = none).
+    #[arg(long)]
+    pub test_every: Option<usize>,
+    /// Every k-th subject gets a broken reconstruction (0 = none).
+    #[arg(long)]
+    pub fail_every: Option<usize>,
+}
+
+/// Runs `porepatch synth`.
+pub fn run_synth(args: &SynthArgs) -> Result<porepatch::synth::SynthSummary> {
+    let mut options = SynthOptions {
+        subjects: args.subjects,
+        seed: args.seed,
+        ..Default::default()
+    };
+    if let Some(w) = args.width {
+        options.width = w;
+    }
+    if let Some(h) = args.height {
+        options.height = h;
+    }
+    if let Some(d) = args.dense_points {
+        options.dense_points = d;
+    }
+    if let Some(t) = args.test_every {
+        options.test_every = t;
+    }
+    if let Some(f) = args.fail_every {
+        options.fail_every = f;
+    }
+    let bar = Bar::new();
+    let summary = generate_workspace(&args.out, &options, &bar)?;
+    drop(bar);
+    Ok(summary)
+}
+
+/// The demo: synth 4 small subjects next to the store, build v1 with PSIFT-style keypoints.
+pub fn run_demo(
+    store: &Path,
+    workspace: &Path,
+    reference: &str,
+    subjects: usize,
+    seed: u64,
+) -> Result<BuildReport> {
+    // Small enough to finish in well under a minute on 2 cores: ~1,500 dense points per subject.
+    run_synth(&SynthArgs {
+        out: workspace.to_path_buf(),
+        subjects,
+        seed,
+        width: None,
+        height: None,
+        dense_points: Some(1500),
+        test_every: None,
+        fail_every: None,
+    })?;
+    run_build(&BuildArgs {
+        workspace: workspace.to_path_buf(),
+        store: store.to_path_buf(),
+        reference: reference.to_string(),
+        subjects: None,
+        label: "v1".into(),
+        dataset: "PorePatch-synthetic".into(),
+        source_dataset: "porepatch synth".into(),
+        generator: "PSIFT".into(),
+        generator_arch: "handcrafted".into(),
+        generator_weights: None,
+        trained_on: None,
+        parent: Vec::new(),
+        anchor_threshold: 5.0,
+        min_views: 2,
+        min_dense_points: 100,
+        contrast_threshold: None,
+        pairs: 100_000,
+        seed,
+        no_cache: false,
+        expect: None,
+    })
+}
