@@ -202,9 +202,10 @@ fn builds_are_deterministic_and_resume_from_the_cache() {
 fn broken_inputs_become_failed_subjects_with_reasons() {
     let dir = tempfile::tempdir().unwrap();
     let ws = dir.path().join("ws");
-    synth(&ws, 3, 0);
+    synth(&ws, 4, 0);
     let subjects = read_subjects(&ws.join("subjects.toml")).unwrap();
-    // s000: an image file missing; s001: a truncated images.bin; s002 stays good.
+    // s000: an image file missing; s001: a truncated images.bin; s002: an image whose size
+    // differs from its camera; s003 stays good.
     std::fs::remove_file(subjects[0].workspace.join("images").join("cam_03.png")).unwrap();
     let images_bin = subjects[1]
         .workspace
@@ -213,12 +214,43 @@ fn broken_inputs_become_failed_subjects_with_reasons() {
         .join("images.bin");
     let bytes = std::fs::read(&images_bin).unwrap();
     std::fs::write(&images_bin, &bytes[..bytes.len() / 2]).unwrap();
+    let small =
+        std::fs::File::create(subjects[2].workspace.join("images").join("cam_05.png")).unwrap();
+    let mut encoder = png::Encoder::new(small, 10, 12);
+    encoder.set_color(png::ColorType::Grayscale);
+    encoder
+        .write_header()
+        .unwrap()
+        .write_image_data(&[128u8; 120])
+        .unwrap();
+
     let store = Store::create(dir.path().join("store"), porepatch::Encoding::Raw).unwrap();
     let report = build(&ws, &store, false);
     let reasons: Vec<&(String, String)> = report.failed.iter().collect();
-    assert_eq!(reasons.len(), 2, "{reasons:?}");
-    assert!(reasons[0].1.contains("cam_03.png"), "{}", reasons[0].1);
+    assert_eq!(reasons.len(), 3, "{reasons:?}");
+    assert!(
+        reasons[0].1.contains("cam_03.png") && reasons[0].1.contains("missing"),
+        "{}",
+        reasons[0].1
+    );
     assert!(reasons[1].1.contains("images.bin"), "{}", reasons[1].1);
+    assert!(
+        reasons[2].1.contains("cam_05.png") && reasons[2].1.contains("10x12"),
+        "{}",
+        reasons[2].1
+    );
     let ds = Dataset::open(&store, "main").unwrap();
-    assert_eq!(ds.manifest().stats.subjects_ok, 1);
+    assert_eq!(
+        (
+            ds.manifest().stats.subjects_ok,
+            ds.manifest().stats.subjects_failed
+        ),
+        (1, 3)
+    );
+    let failed: Vec<_> = ds
+        .subjects()
+        .iter()
+        .filter_map(|s| s.reason.clone())
+        .collect();
+    assert_eq!(failed.len(), 3);
 }

@@ -189,10 +189,8 @@ fn run(
     };
     drop(frontal_image);
     if keypoints.is_empty() {
-        return fail(format!(
-            "no keypoints on the frontal image {}",
-            rec.images[&frontal].name
-        ));
+        let name = rec.images.get(&frontal).map_or("?", |im| im.name.as_str());
+        return fail(format!("no keypoints on the frontal image {name}"));
     }
     let grid = KeypointGrid::new(&keypoints, options.anchor_threshold_px as f32);
 

@@ -51,15 +51,31 @@ def b3(data: bytes) -> str:
 # Fixtures: one store for the whole module (read-only tests); corruption tests work on copies.
 
 
+@pytest.fixture(scope="module", params=["procedural", "built"])
+def variant(request) -> str:
+    return request.param
+
+
 @pytest.fixture(scope="module")
-def store(tmp_path_factory) -> Path:
+def store(variant, tmp_path_factory) -> Path:
+    """Every check runs on two stores: procedurally generated patches (fast, many shards), and a
+    version the builder made from synthetic COLMAP workspaces (one subject fails on purpose)."""
     if not os.access(BIN, os.X_OK):
         pytest.fail(f"porepatch binary not found at {BIN}: cargo build --release -p porepatch-cli")
-    out = tmp_path_factory.mktemp("store") / "demo.pp-store"
-    run_cli(
-        "demo", "--procedural", "--out", out,
-        "--subjects", SUBJECTS, "--labels", LABELS, "--views", VIEWS,
-    )
+    base = tmp_path_factory.mktemp(variant)
+    out = base / "demo.pp-store"
+    if variant == "procedural":
+        run_cli(
+            "demo", "--procedural", "--out", out,
+            "--subjects", SUBJECTS, "--labels", LABELS, "--views", VIEWS,
+        )
+    else:
+        ws = base / "ws"
+        run_cli(
+            "synth", "--out", ws, "--subjects", 3, "--width", 240, "--height", 320,
+            "--dense-points", 500, "--test-every", 2, "--fail-every", 3,
+        )
+        run_cli("build", "--workspace", ws, "--store", out, "--ref", REF, "--pairs", 2000)
     return out
 
 
@@ -195,8 +211,9 @@ def test_raw_sizes_match_object_files(store, manifest):
 # Shards (Arrow IPC files).
 
 
-def test_shards_hold_exactly_one_record_batch(store, manifest):
-    assert len(manifest["shards"]) == SUBJECTS
+def test_shards_hold_exactly_one_record_batch(store, manifest, variant):
+    # One shard per successful subject (none is over the size cap here).
+    assert len(manifest["shards"]) == (SUBJECTS if variant == "procedural" else 2)
     for shard in manifest["shards"]:
         reader = pa.ipc.open_file(pa.memory_map(str(object_path(store, shard["id"]))))
         assert reader.num_record_batches == 1, shard["id"]
@@ -299,7 +316,7 @@ def test_subjects_n_patches_equal_their_shard_rows(manifest, tables):
         assert s["n_patches"] == rows_by_subject[s["id"]], s["id"]
 
 
-def test_stats_recomputed_from_tables(manifest, tables):
+def test_stats_recomputed_from_tables(variant, manifest, tables):
     subjects = tables["subjects"].to_pylist()
     rows_by_subject = collections.Counter()
     for shard in manifest["shards"]:
@@ -318,7 +335,11 @@ def test_stats_recomputed_from_tables(manifest, tables):
     }
     assert stats == manifest["stats"]
     # The demo's own shape, so a silently empty version cannot pass the line above.
-    assert stats["patches_total"] == SUBJECTS * LABELS * VIEWS
+    if variant == "procedural":
+        assert stats["patches_total"] == SUBJECTS * LABELS * VIEWS
+    else:
+        assert (stats["subjects_ok"], stats["subjects_failed"]) == (2, 1)
+        assert stats["patches_total"] > 1000
     assert stats["patches_test"] > 0
 
 
