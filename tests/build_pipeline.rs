@@ -254,3 +254,115 @@ fn broken_inputs_become_failed_subjects_with_reasons() {
         .collect();
     assert_eq!(failed.len(), 3);
 }
+
+fn positive_ncc(ds: &Dataset) -> f64 {
+    let pairs = ds.pairs().unwrap();
+    let pos: Vec<f64> = pairs
+        .iter()
+        .filter(|p| p.is_match)
+        .map(|p| {
+            ncc(
+                &ds.patch(p.patch_a as usize).unwrap()[..],
+                &ds.patch(p.patch_b as usize).unwrap()[..],
+            )
+        })
+        .collect();
+    pos.iter().sum::<f64>() / pos.len() as f64
+}
+
+#[test]
+fn frontal_view_is_chosen_by_the_mean_normal() {
+    let dir = tempfile::tempdir().unwrap();
+    let ws = dir.path().join("ws");
+    synth(&ws, 1, 0);
+    let spec = &read_subjects(&ws.join("subjects.toml")).unwrap()[0];
+    let rec = porepatch::colmap::read_model(spec.workspace.join("sparse").join("0")).unwrap();
+    let ply =
+        porepatch::colmap::read_fused_ply(spec.workspace.join("dense").join("fused.ply")).unwrap();
+    let chosen =
+        porepatch::build::pipeline::frontal_by_normals(&rec, ply.iter().filter_map(|p| p.normal))
+            .unwrap()
+            .unwrap();
+    // The synthetic rig's frontal camera is the middle of the arc.
+    assert_eq!(rec.images[&chosen].name, spec.frontal.clone().unwrap());
+    // Normals that cancel out choose nothing.
+    let none = porepatch::build::pipeline::frontal_by_normals(
+        &rec,
+        [[0.0, 0.0, 1.0], [0.0, 0.0, -1.0]].into_iter(),
+    );
+    assert_eq!(none.unwrap(), None);
+}
+
+/// Without `.vis`, visibility comes from depth maps when the workspace has them, else from
+/// geometry (in frame and facing the camera); keypoints may come from a file; the frontal view
+/// may be left to the builder.
+#[test]
+fn depth_maps_geometry_and_keypoint_files_replace_missing_inputs() {
+    let dir = tempfile::tempdir().unwrap();
+    let ws = dir.path().join("ws");
+    synth(&ws, 2, 0);
+    let specs = read_subjects(&ws.join("subjects.toml")).unwrap();
+    for spec in &specs {
+        std::fs::remove_file(spec.workspace.join("dense").join("fused.ply.vis")).unwrap();
+    }
+    // s000 gets depth maps rendered from the true surface (COLMAP's W&H&C& + f32 planes).
+    let options = SynthOptions {
+        subjects: 2,
+        seed: 11,
+        width: 320,
+        height: 400,
+        dense_points: 3000,
+        test_every: 2,
+        ..Default::default()
+    };
+    let scene = porepatch::synth::SynthScene::new(&options, 0).unwrap();
+    let depth_dir = specs[0]
+        .workspace
+        .join("dense")
+        .join("stereo")
+        .join("depth_maps");
+    std::fs::create_dir_all(&depth_dir).unwrap();
+    for (i, cam) in scene.cameras().iter().enumerate() {
+        let view = scene.render(i).unwrap();
+        let mut bytes = format!("{}&{}&1&", view.width, view.height).into_bytes();
+        for d in &view.depth {
+            bytes.extend_from_slice(&(if d.is_finite() { *d } else { 0.0 }).to_le_bytes());
+        }
+        std::fs::write(depth_dir.join(format!("{}.geometric.bin", cam.name)), bytes).unwrap();
+    }
+    // s001 (geometric visibility) gets a keypoints file; the list names no frontal images.
+    let frontal = specs[1]
+        .workspace
+        .join("images")
+        .join(specs[1].frontal.clone().unwrap());
+    let img = porepatch::build::image::GrayImage::load_png(&frontal).unwrap();
+    let keypoints = porepatch::build::detect::detect_dog(&img, &Default::default());
+    let text: String = keypoints
+        .iter()
+        .map(|k| format!("{} {} {} {}\n", k.x, k.y, k.scale, k.response))
+        .collect();
+    std::fs::write(ws.join("kp.txt"), format!("# x y scale response\n{text}")).unwrap();
+    let list = std::fs::read_to_string(ws.join("subjects.toml")).unwrap();
+    let list = list.replace("id = \"s001\"", "id = \"s001\"\nkeypoints = \"kp.txt\"");
+    let list: String = list
+        .lines()
+        .filter(|l| !(l.starts_with("frontal") && list.contains("s001")))
+        .map(|l| format!("{l}\n"))
+        .collect();
+    std::fs::write(ws.join("subjects.toml"), list).unwrap();
+
+    let store = Store::create(dir.path().join("store"), porepatch::Encoding::Raw).unwrap();
+    let report = build(&ws, &store, false);
+    assert!(report.failed.is_empty(), "{:?}", report.failed);
+    let ds = Dataset::open(&store, "main").unwrap();
+    assert!(ds
+        .manifest()
+        .provenance
+        .keypoint_detector
+        .starts_with("keypoints files (1 subjects)"));
+    for id in ["s000", "s001"] {
+        assert!(ds.subject(id).unwrap().len() > 200, "{id}");
+    }
+    // s001 is the test subject: its pairs still show matching skin.
+    assert!(positive_ncc(&ds) > 0.4, "{}", positive_ncc(&ds));
+}

@@ -334,20 +334,32 @@ fn choose_frontal(
                 Failure::Subject(format!("frontal image {name:?} is not in the sparse model"))
             });
     }
+    match frontal_by_normals(rec, dense.iter().filter_map(|d| d.normal).map(|n| n.map(f64::from)))? {
+        Some(id) => Ok(id),
+        None => fail("no frontal image given, and the dense points have no normals (or the model no images) to choose one"),
+    }
+}
+
+/// The image whose viewing direction is closest to the opposite of the mean of `normals` (the
+/// camera that looks at the surface straight on); ties go to the lowest image id. `None` when
+/// the normals cancel out or there are no images.
+pub fn frontal_by_normals(
+    rec: &Reconstruction,
+    normals: impl Iterator<Item = [f64; 3]>,
+) -> Result<Option<u32>> {
     let mut mean = [0f64; 3];
-    for n in dense.iter().filter_map(|d| d.normal) {
+    for n in normals {
         for k in 0..3 {
-            mean[k] += f64::from(n[k]);
+            mean[k] += n[k];
         }
     }
     let norm = (mean[0] * mean[0] + mean[1] * mean[1] + mean[2] * mean[2]).sqrt();
-    if norm == 0.0 {
-        return fail("no frontal image given and the dense points have no normals to choose one");
+    if norm.is_nan() || norm <= 0.0 {
+        return Ok(None);
     }
     let mut best: Option<(f64, u32)> = None;
     for im in rec.images.values() {
-        let pose = rec.cam_from_world(im.image_id)?;
-        let r = pose.rotation_matrix();
+        let r = rec.cam_from_world(im.image_id)?.rotation_matrix();
         // Viewing direction in world coordinates = Rᵀ · (0, 0, 1) = third row of R.
         let dir = [r[(2, 0)], r[(2, 1)], r[(2, 2)]];
         let score = -(dir[0] * mean[0] + dir[1] * mean[1] + dir[2] * mean[2]) / norm;
@@ -355,8 +367,7 @@ fn choose_frontal(
             best = Some((score, im.image_id));
         }
     }
-    best.map(|(_, id)| id)
-        .ok_or_else(|| Failure::Subject("the sparse model has no images".into()))
+    Ok(best.map(|(_, id)| id))
 }
 
 /// Per-image projection and visibility.

@@ -17,19 +17,22 @@ pub enum Stage {
     Project,
     /// Patch extraction.
     Extract,
-    /// Writing shards, tables and the manifest.
+    /// Staging subjects and writing shards, tables and the manifest.
     Write,
+    /// Hashing inputs for the subject cache, reading and writing cache entries.
+    Cache,
 }
 
 impl Stage {
     /// All stages, in pipeline order.
-    pub const ALL: [Stage; 6] = [
+    pub const ALL: [Stage; 7] = [
         Stage::Read,
         Stage::Decode,
         Stage::Detect,
         Stage::Project,
         Stage::Extract,
         Stage::Write,
+        Stage::Cache,
     ];
 
     /// Lower-case name.
@@ -41,6 +44,7 @@ impl Stage {
             Stage::Project => "project",
             Stage::Extract => "extract",
             Stage::Write => "write",
+            Stage::Cache => "cache",
         }
     }
 }
@@ -48,7 +52,7 @@ impl Stage {
 /// Thread-safe stage timers.
 #[derive(Debug, Default)]
 pub struct Timings {
-    nanos: [AtomicU64; 6],
+    nanos: [AtomicU64; 7],
 }
 
 impl Timings {

@@ -123,12 +123,15 @@ pub fn build_version(
     };
     progress.stage("build subjects", specs.len() as u64);
     for spec in specs {
-        let key = cache_key(spec, &options.pipeline)?;
-        let cached = if options.use_cache {
-            read_cache(&cache_dir, &key)
+        // Hashing the inputs is only worth it when the cache is used.
+        let key = if options.use_cache {
+            Some(timings.time(Stage::Cache, || cache_key(spec, &options.pipeline))?)
         } else {
             None
         };
+        let cached = key
+            .as_ref()
+            .and_then(|k| timings.time(Stage::Cache, || read_cache(&cache_dir, k)));
         let outcome = match cached {
             Some(outcome) => {
                 report.cached += 1;
@@ -136,8 +139,8 @@ pub fn build_version(
             }
             None => {
                 let outcome = build_subject(spec, &options.pipeline, &timings)?;
-                if options.use_cache {
-                    write_cache(&cache_dir, &key, &outcome)?;
+                if let Some(k) = &key {
+                    timings.time(Stage::Cache, || write_cache(&cache_dir, k, &outcome))?;
                 }
                 report.computed += 1;
                 outcome
@@ -146,7 +149,7 @@ pub fn build_version(
         match outcome {
             SubjectOutcome::Ok(subject) => {
                 report.patches += subject.patches.len() as u64;
-                writer.add_subject(*subject)?;
+                timings.time(Stage::Write, || writer.add_subject(*subject))?;
             }
             SubjectOutcome::Failed(reason) => {
                 writer.add_failed(&spec.id, spec.split, &reason)?;

@@ -112,7 +112,7 @@ fn gc_count(report: &str, word: &str) -> u64 {
 
 #[test]
 fn every_subcommand_has_help_with_an_example() {
-    for sub in ["info", "log", "verify", "gc", "demo"] {
+    for sub in ["info", "log", "verify", "gc", "demo", "build", "synth"] {
         let text = ok(&[sub, "--help"]);
         assert!(
             text.contains("Example"),
@@ -124,7 +124,7 @@ fn every_subcommand_has_help_with_an_example() {
         );
     }
     let top = ok(&["--help"]);
-    for sub in ["info", "log", "verify", "gc", "demo"] {
+    for sub in ["info", "log", "verify", "gc", "demo", "build", "synth"] {
         assert!(top.contains(sub), "--help does not list {sub}:\n{top}");
     }
 }
@@ -278,4 +278,85 @@ fn ref_names_cannot_escape_the_store() {
     demo(&store, "demo", "1");
     let err = fails(2, &["info", s(&store), "../../etc/passwd"]);
     assert!(err.contains("invalid ref name"), "{err}");
+}
+
+#[test]
+fn build_records_generator_weights_training_version_and_parents() {
+    let dir = tempfile::tempdir().unwrap();
+    let ws = dir.path().join("ws");
+    let store = dir.path().join("store");
+    ok(&[
+        "synth",
+        "--out",
+        s(&ws),
+        "--subjects",
+        "2",
+        "--width",
+        "160",
+        "--height",
+        "200",
+        "--dense-points",
+        "300",
+        "--test-every",
+        "2",
+    ]);
+    let common = [
+        "--workspace",
+        s(&ws),
+        "--store",
+        s(&store),
+        "--pairs",
+        "200",
+    ];
+    let mut first = vec!["build", "--ref", "v1"];
+    first.extend_from_slice(&common);
+    let out = ok(&first);
+    assert!(
+        out.contains("Dense points") && out.contains("PSIFT"),
+        "{out}"
+    );
+    let v1 = version_of(&store, "v1");
+
+    let weights = dir.path().join("hynet.pt");
+    std::fs::write(&weights, b"pretend TorchScript weights").unwrap();
+    let mut second = vec![
+        "build",
+        "--ref",
+        "v2",
+        "--label",
+        "v2",
+        "--parent",
+        "v1",
+        "--trained-on",
+        "v1",
+        "--generator",
+        "Pore-HyNet-V1",
+        "--generator-arch",
+        "HyNet",
+        "--generator-weights",
+        s(&weights),
+    ];
+    second.extend_from_slice(&common);
+    ok(&second);
+    let info = info_json(&store, "v2");
+    let m = &info["manifest"];
+    let g = &m["provenance"]["generator"];
+    assert_eq!(g["name"], "Pore-HyNet-V1");
+    assert_eq!(g["architecture"], "HyNet");
+    let want = porepatch::ObjectId::of(b"pretend TorchScript weights").to_hex();
+    assert_eq!(g["weights_blake3"], want.as_str());
+    assert_eq!(g["trained_on"], v1.as_str());
+    assert_eq!(m["parents"][0], v1.as_str());
+    let log = ok(&["log", s(&store)]);
+    assert_eq!(log.lines().count(), 2, "{log}");
+    // Compare-and-swap: a build that expects another value of the ref is refused.
+    let mut stale = vec!["build", "--ref", "v2", "--expect", v1.as_str()];
+    stale.extend_from_slice(&common);
+    let out = porepatch(&stale);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(
+        stderr(&out).contains("changed concurrently"),
+        "{}",
+        stderr(&out)
+    );
 }
