@@ -746,3 +746,55 @@ fn load_png_errors_name_the_file() {
     let msg = GrayImage::load_png(&cut).unwrap_err().to_string();
     assert!(msg.contains("cut.png"), "{msg}");
 }
+
+#[test]
+fn load_reads_jpeg_gray_and_rgb_by_magic_bytes() {
+    use jpeg_encoder::{ColorType, Encoder};
+    let dir = tempfile::tempdir().unwrap();
+    let (w, h) = (48u16, 40u16);
+    let gray: Vec<u8> = (0..w as usize * h as usize)
+        .map(|i| ((i % 48) * 4 + (i / 48) * 2) as u8)
+        .collect();
+    // A JPEG under a .png name: COLMAP image names say nothing reliable about the encoding.
+    let gray_path = dir.path().join("gray.png");
+    Encoder::new_file(&gray_path, 100)
+        .unwrap()
+        .encode(&gray, w, h, ColorType::Luma)
+        .unwrap();
+    let img = GrayImage::load(&gray_path).unwrap();
+    assert_eq!((img.width, img.height), (48, 40));
+    let worst = img
+        .data
+        .iter()
+        .zip(&gray)
+        .map(|(a, &b)| (a - f32::from(b)).abs())
+        .fold(0f32, f32::max);
+    assert!(worst <= 4.0, "gray JPEG off by {worst}");
+
+    let rgb: Vec<u8> = gray.iter().flat_map(|&v| [v, v / 2, 255 - v]).collect();
+    let rgb_path = dir.path().join("rgb.jpg");
+    Encoder::new_file(&rgb_path, 100)
+        .unwrap()
+        .encode(&rgb, w, h, ColorType::Rgb)
+        .unwrap();
+    let img = GrayImage::load(&rgb_path).unwrap();
+    let want: Vec<f32> = rgb
+        .chunks(3)
+        .map(|p| 0.299 * f32::from(p[0]) + 0.587 * f32::from(p[1]) + 0.114 * f32::from(p[2]))
+        .collect();
+    let worst = img
+        .data
+        .iter()
+        .zip(&want)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0f32, f32::max);
+    assert!(worst <= 6.0, "RGB JPEG luminance off by {worst}");
+
+    // PNGs still load through the same entry point; junk names the file.
+    let junk = dir.path().join("junk.jpg");
+    std::fs::write(&junk, [0xFF, 0xD8, 0xFF, 0x00, 0x01]).unwrap();
+    let err = GrayImage::load(&junk).unwrap_err().to_string();
+    assert!(err.contains("junk.jpg"), "{err}");
+    std::fs::write(&junk, [1u8]).unwrap();
+    assert!(GrayImage::load(&junk).is_err());
+}

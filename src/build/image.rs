@@ -174,6 +174,66 @@ impl GrayImage {
         })
     }
 
+    /// Loads a PNG or baseline/progressive JPEG, told apart by their magic bytes (COLMAP
+    /// workspaces hold either), as luminance.
+    pub fn load(path: &Path) -> Result<GrayImage> {
+        let mut magic = [0u8; 3];
+        let mut file = File::open(path).map_err(|e| Error::io(path, e))?;
+        std::io::Read::read_exact(&mut file, &mut magic)
+            .map_err(|_| Error::parse(path, "header", "shorter than any image header"))?;
+        if magic == [0xFF, 0xD8, 0xFF] {
+            Self::load_jpeg(path)
+        } else {
+            Self::load_png(path)
+        }
+    }
+
+    /// Loads a JPEG (8-bit gray, 16-bit gray or RGB) as luminance (Rec.601 weights for colour).
+    pub fn load_jpeg(path: &Path) -> Result<GrayImage> {
+        let file = File::open(path).map_err(|e| Error::io(path, e))?;
+        let mut decoder = jpeg_decoder::Decoder::new(BufReader::new(file));
+        let bad =
+            |stage: &str, e: jpeg_decoder::Error| Error::parse(path, format!("JPEG {stage}"), e);
+        decoder.read_info().map_err(|e| bad("header", e))?;
+        let info = decoder
+            .info()
+            .ok_or_else(|| Error::parse(path, "JPEG header", "no frame header"))?;
+        let (width, height) = (u32::from(info.width), u32::from(info.height));
+        let pixels = u64::from(width) * u64::from(height);
+        if pixels == 0 || pixels > MAX_PIXELS {
+            return Err(Error::parse(
+                path,
+                "JPEG header",
+                format!(
+                    "image size {width}x{height} is unsupported (need 1..={MAX_PIXELS} pixels)"
+                ),
+            ));
+        }
+        let raw = decoder.decode().map_err(|e| bad("image data", e))?;
+        let n = pixels as usize;
+        let data: Vec<f32> = match info.pixel_format {
+            jpeg_decoder::PixelFormat::L8 if raw.len() >= n => raw[..n].iter().map(|&v| f32::from(v)).collect(),
+            jpeg_decoder::PixelFormat::L16 if raw.len() >= 2 * n => raw
+                .chunks_exact(2)
+                .take(n)
+                .map(|b| f32::from(u16::from_be_bytes([b[0], b[1]])) / 257.0)
+                .collect(),
+            jpeg_decoder::PixelFormat::RGB24 if raw.len() >= 3 * n => raw
+                .chunks_exact(3)
+                .take(n)
+                .map(|p| 0.299 * f32::from(p[0]) + 0.587 * f32::from(p[1]) + 0.114 * f32::from(p[2]))
+                .collect(),
+            other => {
+                return Err(Error::parse(
+                    path,
+                    "JPEG image data",
+                    format!("pixel format {other:?} with {} decoded bytes is not supported (gray or RGB only)", raw.len()),
+                ))
+            }
+        };
+        GrayImage::new(width, height, data)
+    }
+
     /// Bilinear interpolation at array coordinates `(col, row)` (pixel centres at integers).
     ///
     /// Defined on the closed rectangle `0 <= col <= width - 1`, `0 <= row <= height - 1`; a

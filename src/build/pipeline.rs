@@ -497,7 +497,7 @@ impl<'a> Views<'a> {
         if !path.is_file() {
             return fail(format!("image file {} is missing", path.display()));
         }
-        let img = timings.time(Stage::Decode, || GrayImage::load_png(&path))?;
+        let img = timings.time(Stage::Decode, || GrayImage::load(&path))?;
         if u64::from(img.width) != cam.width || u64::from(img.height) != cam.height {
             return fail(format!(
                 "image {} is {}x{}, its camera {} says {}x{}",
