@@ -40,6 +40,7 @@
 //! Output is a pure function of [`SynthOptions`]: the same options give byte-identical files
 //! whatever the number of threads.
 
+mod grid;
 mod noise;
 mod render;
 mod rig;

@@ -64,13 +64,7 @@ impl Spots {
                     .collect()
             })
             .collect();
-        let mut start = Vec::with_capacity(cells.len() + 1);
-        let mut spots = Vec::new();
-        start.push(0);
-        for c in cells {
-            spots.extend(c);
-            start.push(spots.len() as u32);
-        }
+        let (start, spots) = super::grid::flatten(cells);
         Spots {
             x0,
             y0,

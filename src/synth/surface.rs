@@ -423,13 +423,7 @@ impl BumpGrid {
                 }
             }
         }
-        let mut start = Vec::with_capacity(lists.len() + 1);
-        let mut index = Vec::new();
-        start.push(0u32);
-        for l in lists {
-            index.extend(l);
-            start.push(index.len() as u32);
-        }
+        let (start, index) = super::grid::flatten(lists);
         BumpGrid {
             x0,
             y0,
