@@ -31,13 +31,19 @@
 
 pub mod build;
 pub mod colmap;
+pub mod convert;
+pub mod describe;
 pub mod error;
+pub mod eval;
 pub mod format;
 pub mod load;
 pub mod procedural;
 pub mod progress;
+pub mod sample;
 pub mod store;
 pub mod synth;
+#[cfg(feature = "tch")]
+pub mod tensor;
 pub mod writer;
 
 pub use error::{Error, Result};
