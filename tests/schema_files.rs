@@ -79,7 +79,13 @@ fn shard_schema_matches_file() {
 fn table_schemas_match_files() {
     for kind in TableKind::ALL {
         let file = schema_file(&format!("{}.arrow.json", kind.name()));
-        assert_eq!(file["format"], "porepatch/1", "{}", kind.name());
+        // Optional tables arrived with format 1.1.
+        let since = if TableKind::REQUIRED.contains(&kind) {
+            "porepatch/1"
+        } else {
+            "porepatch/1.1"
+        };
+        assert_eq!(file["format"], since, "{}", kind.name());
         assert_eq!(
             rust_fields(&table_schema(kind)),
             json_fields(&file),

@@ -121,11 +121,22 @@ pub enum TableKind {
     Points,
     /// Verification pairs of the test split.
     Pairs,
+    /// Mined hard verification pairs (optional; format 1.1).
+    PairsHard,
 }
 
 impl TableKind {
     /// All table kinds, in manifest order.
-    pub const ALL: [TableKind; 4] = [
+    pub const ALL: [TableKind; 5] = [
+        TableKind::Subjects,
+        TableKind::Cameras,
+        TableKind::Points,
+        TableKind::Pairs,
+        TableKind::PairsHard,
+    ];
+
+    /// The tables every version has (format 1.0); the others are optional members.
+    pub const REQUIRED: [TableKind; 4] = [
         TableKind::Subjects,
         TableKind::Cameras,
         TableKind::Points,
@@ -139,6 +150,7 @@ impl TableKind {
             TableKind::Cameras => "cameras",
             TableKind::Points => "points",
             TableKind::Pairs => "pairs",
+            TableKind::PairsHard => "pairs_hard",
         }
     }
 }
@@ -153,6 +165,7 @@ impl ObjectKind {
             ObjectKind::Table(TableKind::Cameras) => "table:cameras",
             ObjectKind::Table(TableKind::Points) => "table:points",
             ObjectKind::Table(TableKind::Pairs) => "table:pairs",
+            ObjectKind::Table(TableKind::PairsHard) => "table:pairs_hard",
         }
     }
 
@@ -165,6 +178,7 @@ impl ObjectKind {
             ObjectKind::Table(TableKind::Cameras),
             ObjectKind::Table(TableKind::Points),
             ObjectKind::Table(TableKind::Pairs),
+            ObjectKind::Table(TableKind::PairsHard),
         ];
         all.into_iter().find(|k| k.as_str() == text)
     }

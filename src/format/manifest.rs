@@ -11,6 +11,8 @@ use crate::error::{Error, Result};
 
 /// The format string this crate writes.
 pub const FORMAT: &str = "porepatch/1";
+/// The format string of versions that use a 1.1 member (`tables.pairs_hard`).
+pub const FORMAT_1_1: &str = "porepatch/1.1";
 /// The major format version this reader understands.
 pub const FORMAT_MAJOR: u32 = 1;
 /// Required features this reader implements. A manifest listing any other required feature is
@@ -132,17 +134,28 @@ pub struct Tables {
     pub points: TableRef,
     /// `table:pairs`.
     pub pairs: TableRef,
+    /// `table:pairs_hard` (format 1.1, optional): mined hard verification pairs.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pairs_hard: Option<TableRef>,
 }
 
 impl Tables {
-    /// The reference of one table.
-    pub fn get(&self, kind: TableKind) -> &TableRef {
+    /// The reference of one table; `None` for an optional table the version does not have.
+    pub fn get(&self, kind: TableKind) -> Option<&TableRef> {
         match kind {
-            TableKind::Subjects => &self.subjects,
-            TableKind::Cameras => &self.cameras,
-            TableKind::Points => &self.points,
-            TableKind::Pairs => &self.pairs,
+            TableKind::Subjects => Some(&self.subjects),
+            TableKind::Cameras => Some(&self.cameras),
+            TableKind::Points => Some(&self.points),
+            TableKind::Pairs => Some(&self.pairs),
+            TableKind::PairsHard => self.pairs_hard.as_ref(),
         }
+    }
+
+    /// The tables present, in manifest order.
+    pub fn present(&self) -> impl Iterator<Item = (TableKind, &TableRef)> + '_ {
+        TableKind::ALL
+            .into_iter()
+            .filter_map(|k| self.get(k).map(|t| (k, t)))
     }
 }
 
@@ -187,13 +200,10 @@ pub struct Stats {
 impl Manifest {
     /// Every object the manifest references (tables first, then shards), excluding itself.
     pub fn objects(&self) -> Vec<ObjectRef> {
-        let tables = TableKind::ALL.into_iter().map(|k| {
-            let t = self.tables.get(k);
-            ObjectRef {
-                id: t.id,
-                kind: t.kind,
-                raw_size: t.raw_size,
-            }
+        let tables = self.tables.present().map(|(_, t)| ObjectRef {
+            id: t.id,
+            kind: t.kind,
+            raw_size: t.raw_size,
         });
         let shards = self.shards.iter().map(|s| ObjectRef {
             id: s.id,
@@ -262,8 +272,7 @@ impl Manifest {
                 self.provenance.patch_size
             )));
         }
-        for kind in TableKind::ALL {
-            let t = self.tables.get(kind);
+        for (kind, t) in self.tables.present() {
             if t.kind != ObjectKind::Table(kind) {
                 return Err(bad(format!(
                     "tables.{}.kind = {:?}: must be \"{}\"",

@@ -187,7 +187,7 @@ pub fn table_schema(kind: TableKind) -> Schema {
             field("n_views", UInt32),
             field("anchor_dist_px", Float32),
         ],
-        TableKind::Pairs => vec![
+        TableKind::Pairs | TableKind::PairsHard => vec![
             field("patch_a", UInt32),
             field("patch_b", UInt32),
             field("is_match", Boolean),
@@ -283,10 +283,15 @@ pub fn points_batch(rows: &[PointRow]) -> Result<RecordBatch> {
     )
 }
 
-/// Encodes pair rows.
+/// Encodes pair rows as `table:pairs`.
 pub fn pairs_batch(rows: &[PairRow]) -> Result<RecordBatch> {
+    pairs_batch_as(TableKind::Pairs, rows)
+}
+
+/// Encodes pair rows as `kind` (`Pairs` or `PairsHard`, which share one schema).
+pub fn pairs_batch_as(kind: TableKind, rows: &[PairRow]) -> Result<RecordBatch> {
     make_batch(
-        TableKind::Pairs,
+        kind,
         vec![
             prim::<UInt32Type>(rows.iter().map(|r| r.patch_a)),
             prim::<UInt32Type>(rows.iter().map(|r| r.patch_b)),
@@ -565,7 +570,7 @@ impl TableData {
             .collect())
     }
 
-    /// Decodes `table:pairs`.
+    /// Decodes `table:pairs` or `table:pairs_hard`.
     pub fn pairs(&self) -> Result<Vec<PairRow>> {
         let a = self.primitive::<UInt32Type>("patch_a")?;
         let b = self.primitive::<UInt32Type>("patch_b")?;
