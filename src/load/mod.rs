@@ -61,13 +61,29 @@ impl std::fmt::Debug for Dataset {
     }
 }
 
-fn table(
+/// Reads one of the tables every version has (SPEC.md §5.3).
+fn required_table(
     store: &Store,
     manifest: &Manifest,
     kind: TableKind,
     columns: Option<&[&str]>,
 ) -> Result<TableData> {
-    let t = manifest.tables.get(kind);
+    table(store, manifest, kind, columns)?.ok_or_else(|| Error::InvalidManifest {
+        id: format!("{} (dataset {:?})", manifest.label, manifest.dataset),
+        reason: format!("tables.{} is missing", kind.name()),
+    })
+}
+
+/// Reads table `kind`; `Ok(None)` when the version has no such (optional) table.
+fn table(
+    store: &Store,
+    manifest: &Manifest,
+    kind: TableKind,
+    columns: Option<&[&str]>,
+) -> Result<Option<TableData>> {
+    let Some(t) = manifest.tables.get(kind) else {
+        return Ok(None);
+    };
     let bytes = store.get(&t.id, t.kind, Some(t.raw_size), t.raw_size)?;
     let data = read_parquet(&t.id.to_hex(), kind, bytes, columns)?;
     if data.rows() as u64 != t.rows {
@@ -77,7 +93,7 @@ fn table(
             reason: format!("{} rows, manifest declares {}", data.rows(), t.rows),
         });
     }
-    Ok(data)
+    Ok(Some(data))
 }
 
 impl Dataset {
@@ -90,8 +106,8 @@ impl Dataset {
     pub fn open_with(store: &Store, name_or_id: &str, options: OpenOptions) -> Result<Self> {
         let id = store.resolve(name_or_id)?;
         let manifest = store.manifest(&id)?;
-        let subjects = table(store, &manifest, TableKind::Subjects, None)?.subjects()?;
-        let points = table(
+        let subjects = required_table(store, &manifest, TableKind::Subjects, None)?.subjects()?;
+        let points = required_table(
             store,
             &manifest,
             TableKind::Points,
@@ -359,7 +375,7 @@ impl Dataset {
     }
 
     fn read_table(&self, kind: TableKind) -> Result<TableData> {
-        table(&self.store, &self.manifest, kind, None)
+        required_table(&self.store, &self.manifest, kind, None)
     }
 
     /// The points table (one row per label).
@@ -375,9 +391,54 @@ impl Dataset {
     /// The verification pairs, checked against the dataset size.
     pub fn pairs(&self) -> Result<Vec<PairRow>> {
         let pairs = self.read_table(TableKind::Pairs)?.pairs()?;
-        for p in &pairs {
+        self.check_pairs(TableKind::Pairs, pairs)
+    }
+
+    /// The mined hard verification pairs (`table:pairs_hard`, format 1.1), checked against the
+    /// dataset size; `None` when the version has none.
+    pub fn pairs_hard(&self) -> Result<Option<Vec<PairRow>>> {
+        match table(&self.store, &self.manifest, TableKind::PairsHard, None)? {
+            None => Ok(None),
+            Some(data) => Ok(Some(self.check_pairs(TableKind::PairsHard, data.pairs()?)?)),
+        }
+    }
+
+    /// Checks both indices of every pair are in range and `is_match` equals label equality
+    /// (SPEC.md §4.4), naming the table, row and values when not.
+    fn check_pairs(&self, kind: TableKind, pairs: Vec<PairRow>) -> Result<Vec<PairRow>> {
+        // The table was just read through the manifest, so it is present there.
+        let id = self
+            .manifest
+            .tables
+            .get(kind)
+            .map(|t| t.id.to_hex())
+            .unwrap_or_default();
+        for (row, p) in pairs.iter().enumerate() {
             let worst = p.patch_a.max(p.patch_b) as usize;
-            self.check_index(worst)?;
+            if worst >= self.len() {
+                return Err(Error::InvalidTable {
+                    id,
+                    kind: ObjectKind::Table(kind).to_string(),
+                    reason: format!(
+                        "row {row}: patch {worst} out of range (the version has {} patches)",
+                        self.len()
+                    ),
+                });
+            }
+            let same = self.label_of(p.patch_a as usize)? == self.label_of(p.patch_b as usize)?;
+            if same != p.is_match {
+                return Err(Error::InvalidTable {
+                    id,
+                    kind: ObjectKind::Table(kind).to_string(),
+                    reason: format!(
+                        "row {row}: is_match = {} but patches {} and {} {} the same label",
+                        p.is_match,
+                        p.patch_a,
+                        p.patch_b,
+                        if same { "have" } else { "do not have" }
+                    ),
+                });
+            }
         }
         Ok(pairs)
     }

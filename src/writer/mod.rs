@@ -4,7 +4,10 @@
 //! subjects were added or the number of threads: subjects are ordered by id, points by id,
 //! patches by (label, image_id) with input order breaking ties.
 
+mod derive;
 pub mod pairs;
+
+pub use derive::{derive_with_hard_pairs, DeriveOptions};
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::fs::{self, File};
@@ -425,6 +428,7 @@ impl<'s> VersionWriter<'s> {
             cameras: put_table(TableKind::Cameras, tables::cameras_batch(&camera_rows)?)?,
             points: put_table(TableKind::Points, tables::points_batch(&point_rows)?)?,
             pairs: put_table(TableKind::Pairs, tables::pairs_batch(&pairs)?)?,
+            pairs_hard: None,
         };
         let mut provenance = options.provenance;
         provenance.source.subjects = self.subjects.keys().cloned().collect();
