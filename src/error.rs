@@ -201,7 +201,7 @@ impl Error {
     }
 
     /// An [`Error::InvalidInput`] from displayable parts.
-    pub(crate) fn input(
+    pub fn input(
         what: impl Into<String>,
         value: impl std::fmt::Display,
         rule: impl Into<String>,
