@@ -56,11 +56,13 @@ fn brute_force(
                 .map(|j| (d(a, j), j))
                 .collect();
             neg.sort_by(|p, q| p.0.total_cmp(&q.0).then(p.1.cmp(&q.1)));
-            let mut pos: Vec<(f32, usize)> = (0..n)
-                .filter(|&j| j != a && label(j) == label(a))
-                .map(|j| (d(a, j), j))
+            // The next patch of the label, cyclically.
+            let same: Vec<usize> = (0..n).filter(|&j| label(j) == label(a)).collect();
+            let at = same.iter().position(|&j| j == a).unwrap();
+            let pos: Vec<(f32, usize)> = (same.len() > 1)
+                .then(|| (0.0, same[(at + 1) % same.len()]))
+                .into_iter()
                 .collect();
-            pos.sort_by(|p, q| q.0.total_cmp(&p.0).then(p.1.cmp(&q.1)));
             let ga = r.start + a as u32;
             let canon = |j: usize, m: bool| {
                 let b = r.start + j as u32;

@@ -1,5 +1,5 @@
 //! Offline hard pair mining (SPEC.md §4.5): for every patch of a split, its k nearest
-//! non-matching patches and its farthest matching patch under a descriptor, as a
+//! non-matching patches under a descriptor plus one ordinary matching pair, as a
 //! `table:pairs_hard` of a derived version, so evaluation can report random and hard FPR95.
 //!
 //! ```no_run
@@ -68,7 +68,7 @@ impl MinedPairs {
             "k": self.options.k,
             "split": self.options.split.as_str(),
             "scope": "subject",
-            "positives": "farthest",
+            "positives": "next-in-label",
         });
         BTreeMap::from([("hard_pairs".to_string(), value)])
     }
@@ -97,9 +97,12 @@ pub fn mine_hard_pairs(
 /// The mining kernel. `ranges` are the patch ranges to mine, each searched on its own (one per
 /// subject: neighbouring pores of one face are the hard negatives); `descriptors` holds one row
 /// of `dim` floats per patch of the ranges, in order. For each anchor `a`: the `k` nearest
-/// patches of its range with another label (ties → lower index) as negatives, and the farthest
-/// patch of its own label (ties → lower index) as a positive, when the label has another patch.
-/// Distances are Euclidean. The result is canonical: `(min, max)` per pair, sorted, unique.
+/// patches of its range with another label (ties → lower index) as negatives, and the next patch
+/// of its own label (cyclically, in index order) as a positive, when the label has another
+/// patch. Positives are deliberately not mined: hard FPR95 then asks how well a descriptor
+/// keeps ordinary matches apart from the most confusable non-matches (mining the farthest
+/// positive as well would make the mining descriptor fail by construction). Distances are
+/// Euclidean. The result is canonical: `(min, max)` per pair, sorted, unique.
 /// Cost: `O(Σ n² · dim)` over the ranges, parallel over anchors.
 pub fn mine_from_descriptors(
     ds: &Dataset,
@@ -129,9 +132,10 @@ pub fn mine_from_descriptors(
             .clone()
             .map(|i| ds.label_of(i as usize))
             .collect::<Result<Vec<u32>>>()?;
+        let runs = label_runs(&labels);
         let per_anchor: Vec<Vec<PairRow>> = (0..n)
             .into_par_iter()
-            .map(|i| anchor_pairs(rows, dim, &labels, i, k, range.start))
+            .map(|i| anchor_pairs(rows, dim, &labels, &runs[i], i, k, range.start))
             .collect();
         pairs.extend(per_anchor.into_iter().flatten());
     }
@@ -140,11 +144,25 @@ pub fn mine_from_descriptors(
     Ok(pairs)
 }
 
-/// The hard pairs of anchor `i` (local index) of one range starting at global index `base`.
+/// For each local index, the local range of its label's run (labels are contiguous, SPEC §4.3).
+fn label_runs(labels: &[u32]) -> Vec<Range<usize>> {
+    let mut runs = Vec::with_capacity(labels.len());
+    let mut start = 0;
+    while start < labels.len() {
+        let end = start + labels[start..].partition_point(|&l| l == labels[start]);
+        runs.extend(std::iter::repeat_n(start..end, end - start));
+        start = end;
+    }
+    runs
+}
+
+/// The hard pairs of anchor `i` (local index; its label's patches are `run`) of one range
+/// starting at global index `base`.
 fn anchor_pairs(
     rows: &[f32],
     dim: usize,
     labels: &[u32],
+    run: &Range<usize>,
     i: usize,
     k: usize,
     base: u32,
@@ -152,18 +170,12 @@ fn anchor_pairs(
     let anchor = &rows[i * dim..(i + 1) * dim];
     // The k best negatives so far, ascending by (distance, index).
     let mut nearest: Vec<(f32, usize)> = Vec::with_capacity(k + 1);
-    let mut farthest: Option<(f32, usize)> = None;
     for (j, row) in rows.chunks_exact(dim).enumerate() {
-        if j == i {
+        if labels[j] == labels[i] {
             continue;
         }
         let d = squared_l2(anchor, row);
-        if labels[j] == labels[i] {
-            // Strictly greater keeps the lower index on ties (j ascends).
-            if farthest.is_none_or(|(best, _)| d > best) {
-                farthest = Some((d, j));
-            }
-        } else if k > 0 && (nearest.len() < k || d < nearest[k - 1].0) {
+        if k > 0 && (nearest.len() < k || d < nearest[k - 1].0) {
             // Insert after equal distances: those have lower indices.
             let at = nearest.partition_point(|&(e, _)| e <= d);
             nearest.insert(at, (d, j));
@@ -178,8 +190,9 @@ fn anchor_pairs(
             is_match,
         }
     };
-    farthest
-        .map(|(_, j)| pair(j, true))
+    let next = run.start + (i - run.start + 1) % run.len();
+    (next != i)
+        .then(|| pair(next, true))
         .into_iter()
         .chain(nearest.into_iter().map(|(_, j)| pair(j, false)))
         .collect()

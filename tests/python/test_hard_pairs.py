@@ -55,7 +55,7 @@ def test_manifest_is_format_1_1_and_valid(mined):
         assert manifest["tables"][t] == base["manifest"]["tables"][t]
     assert "pairs_hard" not in base["manifest"]["tables"]
     rec = manifest["provenance"]["builder"]["options"]["hard_pairs"]
-    assert rec == {"descriptor": "raw", "k": K, "split": "test", "scope": "subject", "positives": "farthest"}
+    assert rec == {"descriptor": "raw", "k": K, "split": "test", "scope": "subject", "positives": "next-in-label"}
 
 
 def labels_and_pixels(store, manifest):
@@ -93,7 +93,7 @@ def test_pairs_hard_table_matches_an_independent_miner(mined):
     assert (np.diff(keys) > 0).all(), "sorted and unique"
 
     # Recompute from the definition: per test subject, k nearest other-label patches and the
-    # farthest same-label patch. Distances in float64 here: ties are rare for raw descriptors
+    # next patch of the label. Distances in float64 here: ties are rare for raw descriptors
     # of procedural patches, and near-ties are checked by distance, not by identity.
     subjects = pq.read_table(pa.BufferReader(obj(store, manifest["tables"]["subjects"]["id"])))
     start, expected_neg, got_pairs = 0, 0, set(zip(a.tolist(), b.tolist(), m.tolist()))
@@ -116,11 +116,10 @@ def test_pairs_hard_table_matches_an_independent_miner(mined):
             for j, dj in zip(idx[other][order], d[i][other][order]):
                 # Rust ranks in float32: only a near-tie with the k-th may legitimately differ.
                 assert has(idx[i], j, False) or abs(dj - kth) < 1e-5 * max(kth, 1e-12)
-            same = (lab == lab[i]) & (idx != idx[i])
-            if same.any():
-                top = d[i][same].max()
-                near_top = idx[same][d[i][same] >= top - 1e-5 * max(top, 1e-12)]
-                assert any(has(idx[i], j, True) for j in near_top)
+            same = idx[lab == lab[i]]
+            if len(same) > 1:
+                at = int(np.where(same == idx[i])[0][0])
+                assert has(idx[i], same[(at + 1) % len(same)], True)
             expected_neg += len(order)
     assert expected_neg > 0
     assert (~m).sum() <= expected_neg

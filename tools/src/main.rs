@@ -1,6 +1,9 @@
 //! `porepatch`: a thin command-line layer over the `porepatch` library.
 
 mod build_cmd;
+mod convert_cmd;
+mod eval_cmd;
+mod mine_cmd;
 mod progress;
 mod report;
 
@@ -66,6 +69,26 @@ enum Command {
     /// Generate synthetic multi-view face workspaces (images, sparse model, fused.ply + .vis).
     #[command(after_help = "Example:\n  porepatch synth --out ws --subjects 4 --seed 7")]
     Synth(build_cmd::SynthArgs),
+    /// Mine hard verification pairs with a descriptor into a derived version (table pairs_hard).
+    #[command(
+        after_help = "Example:\n  porepatch mine demo-store demo --descriptor sift --k 4 --ref demo-hard\n  porepatch eval demo-store demo-hard --descriptor sift --pairs hard"
+    )]
+    Mine(mine_cmd::MineArgs),
+    /// FPR95 (95 % bootstrap CI), ROC AUC and AP of a descriptor on a version's pairs, or of a distance file.
+    #[command(
+        after_help = "Example:\n  porepatch eval demo-store demo --descriptor sift\n  porepatch eval demo-store demo --descriptor raw --pairs random --compat hardnet --json\n  porepatch eval --distances dists.npy --compat hardnet"
+    )]
+    Eval(eval_cmd::EvalArgs),
+    /// Export a version to another layout (UBC PhotoTour for torchvision, HardNet, HyNet).
+    #[command(
+        after_help = "Example:\n  porepatch export ubc demo-store demo --out ubc/liberty\n  porepatch export ubc demo-store demo --out ubc/liberty --split test --pairs 1000,100000 --force"
+    )]
+    Export(convert_cmd::ExportArgs),
+    /// Import another layout (UBC PhotoTour: Liberty, Notre Dame, Yosemite) as a version.
+    #[command(
+        after_help = "Example:\n  porepatch import ubc ubc/liberty --store ubc-store --ref liberty --name liberty"
+    )]
+    Import(convert_cmd::ImportArgs),
     /// Synthesize 4 small subjects, build v1 from them with PSIFT-style keypoints and show it.
     #[command(
         after_help = "Example:\n  porepatch demo --out /tmp/pp-demo\n  porepatch demo --procedural --out /tmp/pp-fast --subjects 8"
@@ -208,6 +231,10 @@ fn run(cli: Cli) -> porepatch::Result<ExitCode> {
                 build_cmd::build_summary(&report, start.elapsed().as_secs_f64())
             );
         }
+        Command::Mine(args) => mine_cmd::run(&args)?,
+        Command::Eval(args) => return eval_cmd::run(&args),
+        Command::Export(args) => convert_cmd::run_export(&args)?,
+        Command::Import(args) => convert_cmd::run_import(&args)?,
         Command::Synth(args) => {
             let summary = build_cmd::run_synth(&args)?;
             println!(
