@@ -52,3 +52,8 @@ pub use load::{Dataset, Normalize, OpenOptions, View};
 pub use progress::{NoProgress, Progress};
 pub use store::{Encoding, RefExpect, Store};
 pub use writer::{CommitOptions, PairSource, SubjectInput, VersionWriter};
+
+/// The README's Rust examples, compiled as doctests so they stay true.
+#[cfg(doctest)]
+#[doc = include_str!("../README.md")]
+pub struct ReadmeDoctests;
