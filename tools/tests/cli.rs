@@ -112,7 +112,10 @@ fn gc_count(report: &str, word: &str) -> u64 {
 
 #[test]
 fn every_subcommand_has_help_with_an_example() {
-    for sub in ["info", "log", "verify", "gc", "demo", "build", "synth"] {
+    let all = [
+        "info", "log", "verify", "gc", "demo", "build", "synth", "eval", "mine", "export", "import",
+    ];
+    for sub in all {
         let text = ok(&[sub, "--help"]);
         assert!(
             text.contains("Example"),
@@ -124,7 +127,7 @@ fn every_subcommand_has_help_with_an_example() {
         );
     }
     let top = ok(&["--help"]);
-    for sub in ["info", "log", "verify", "gc", "demo", "build", "synth"] {
+    for sub in all {
         assert!(top.contains(sub), "--help does not list {sub}:\n{top}");
     }
 }
@@ -359,4 +362,57 @@ fn build_records_generator_weights_training_version_and_parents() {
         "{}",
         stderr(&out)
     );
+}
+
+#[test]
+fn mine_then_evaluate_on_hard_pairs_and_refuse_without_them() {
+    let dir = tempfile::tempdir().unwrap();
+    let store = dir.path().join("store");
+    demo(&store, "demo", "1");
+    let st = s(&store);
+    // A version without mined pairs: a clear error pointing at `porepatch mine`.
+    let err = fails(
+        2,
+        &["eval", st, "demo", "--descriptor", "raw", "--pairs", "hard"],
+    );
+    assert!(
+        err.contains("pairs_hard") && err.contains("porepatch mine"),
+        "{err}"
+    );
+    let out = ok(&[
+        "mine",
+        st,
+        "demo",
+        "--descriptor",
+        "raw",
+        "--k",
+        "2",
+        "--ref",
+        "hard",
+    ]);
+    let mined: u64 = out
+        .split_whitespace()
+        .nth(1)
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no pair count in {out:?}"));
+    assert!(mined > 0, "{out}");
+    let info: Value = serde_json::from_str(&ok(&["info", st, "hard", "--json"])).unwrap();
+    assert_eq!(info["manifest"]["format"], "porepatch/1.1");
+    assert_eq!(info["manifest"]["tables"]["pairs_hard"]["rows"], mined);
+    let args = [
+        "eval",
+        st,
+        "hard",
+        "--descriptor",
+        "raw",
+        "--pairs",
+        "hard",
+        "--json",
+    ];
+    let report: Value = serde_json::from_str(&ok(&args)).unwrap();
+    assert_eq!(report["pairs"], mined);
+    assert_eq!(report["pair_set"], "hard");
+    let fpr = report["fpr95"].as_f64().unwrap();
+    assert!((0.0..=1.0).contains(&fpr), "{report}");
+    ok(&["verify", st]);
 }
