@@ -335,3 +335,60 @@ fn non_nested_m50_files_are_kept_verbatim() {
         .unwrap()
         .starts_with("1 100.25 200 0 1\n2 101.25 201 0 1\n"));
 }
+
+/// An imported directory is an ordinary version: samplers, mining and evaluation run on it.
+#[test]
+fn samplers_mining_and_eval_run_on_an_imported_version() {
+    use porepatch::describe;
+    use porepatch::eval::mine::{mine_hard_pairs, MineOptions};
+    use porepatch::eval::{evaluate_dataset, EvalOptions, PairSet};
+    use porepatch::sample::{PointBatchSampler, SamplerConfig, SamplerMode};
+    let tmp = tempfile::tempdir().unwrap();
+    let store = procedural(&tmp.path().join("store"));
+    let ds = Dataset::open(&store, "v").unwrap();
+    let dir = tmp.path().join("ubc/liberty");
+    export_ubc(&ds, &dir, &sizes(&[1000]), &NoProgress).unwrap();
+    let store2 = Store::create(tmp.path().join("s2"), Encoding::Raw).unwrap();
+    import_ubc(&dir, &store2, "liberty", &import_options(), &NoProgress).unwrap();
+    let imported = Dataset::open(&store2, "liberty").unwrap();
+    for mode in [SamplerMode::HardNet, SamplerMode::HyNet] {
+        let config = SamplerConfig {
+            labels_per_batch: 32,
+            mode,
+            seed: 3,
+            ..Default::default()
+        };
+        let sampler = PointBatchSampler::new(&imported.all(), config).unwrap();
+        assert!(sampler.batches_per_epoch() > 0);
+        let batch = sampler.batch(0, 0).unwrap();
+        let mut labels = batch.labels.clone();
+        labels.sort_unstable();
+        labels.dedup();
+        assert_eq!(labels.len(), 32, "distinct points in a batch");
+        for (j, &i) in batch.indices.iter().enumerate() {
+            assert_eq!(imported.label_of(i as usize).unwrap(), batch.labels[j % 32]);
+        }
+    }
+    let raw = describe::open("raw", &Default::default()).unwrap();
+    let options = EvalOptions {
+        bootstrap: 0,
+        ..Default::default()
+    };
+    let report = evaluate_dataset(
+        &imported,
+        raw.as_ref(),
+        PairSet::Random,
+        &options,
+        &NoProgress,
+    )
+    .unwrap();
+    assert_eq!(report.metrics.pairs, 1000);
+    let mined = mine_hard_pairs(
+        &imported,
+        raw.as_ref(),
+        &MineOptions::default(),
+        &NoProgress,
+    )
+    .unwrap();
+    assert!(mined.pairs.iter().any(|p| !p.is_match));
+}
