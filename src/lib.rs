@@ -6,9 +6,12 @@
 //! Data flows through the modules in this order:
 //!
 //! ```text
-//! SubjectInput ──► writer::VersionWriter ──► store::Store ──► load::Dataset ──► gather / views
-//!  (builder)        stage, order, shard       objects + refs    mmap + CSR index   (training)
-//!                   tables, manifest          (format::*)
+//! colmap ──► build ──► writer::VersionWriter ──► store::Store ──► load::Dataset ──► gather / views
+//! (sparse,   (Construct-  stage, order, shard     objects + refs   mmap + CSR index
+//!  dense)     PatchDataset) tables, manifest      (format::*)            │
+//!                                                                         ▼
+//!   sample (point batches, hardest / geometric negatives) · describe (raw, SIFT, PSIFT, .pt)
+//!   eval (FPR95, AUC, AP, mining → pairs_hard) · convert (UBC PhotoTour) · tensor (feature tch)
 //! ```
 //!
 //! ```no_run

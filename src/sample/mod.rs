@@ -11,7 +11,7 @@
 //!
 //! # Randomness (normative for reimplementations)
 //!
-//! All randomness is [`SplitMix64`](crate::writer::pairs::SplitMix64) (SPEC.md §4.4):
+//! All randomness is [`SplitMix64`] (SPEC.md §4.4):
 //! `next_u64` adds `0x9E3779B97F4A7C15` to the state and returns the standard SplitMix64 mix;
 //! `below(n)` draws `v = next_u64()` until `v < u64::MAX - (u64::MAX % n)` and returns `v % n`.
 //! Streams are keyed with [`derive_seed`]: `h = seed; for w in words: h =
