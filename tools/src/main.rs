@@ -305,7 +305,26 @@ fn run(cli: Cli) -> porepatch::Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
+/// `porepatch … | head` closes stdout early; `println!` then panics with "Broken pipe". Exit
+/// quietly with the conventional status 141 (128 + SIGPIPE) instead, as Unix tools do.
+fn quiet_broken_pipe() {
+    let default = std::panic::take_hook();
+    std::panic::set_hook(Box::new(move |info| {
+        let payload = info.payload();
+        let message = payload
+            .downcast_ref::<String>()
+            .map(String::as_str)
+            .or_else(|| payload.downcast_ref::<&str>().copied())
+            .unwrap_or("");
+        if message.contains("failed printing to stdout") && message.contains("Broken pipe") {
+            std::process::exit(141);
+        }
+        default(info);
+    }));
+}
+
 fn main() -> ExitCode {
+    quiet_broken_pipe();
     match run(Cli::parse()) {
         Ok(code) => code,
         Err(e) => {

@@ -416,3 +416,24 @@ fn mine_then_evaluate_on_hard_pairs_and_refuse_without_them() {
     assert!((0.0..=1.0).contains(&fpr), "{report}");
     ok(&["verify", st]);
 }
+
+#[test]
+fn a_closed_stdout_pipe_ends_quietly_with_141() {
+    let dir = tempfile::tempdir().unwrap();
+    let store = dir.path().join("store");
+    // 300 subjects → one shard each → `info --json` is larger than a pipe buffer (64 KiB), so
+    // the writer must hit the closed pipe.
+    let args = ["--subjects", "300", "--labels", "2", "--views", "2"];
+    ok(&[&["demo", "--procedural", "--out", s(&store)][..], &args[..]].concat());
+    let mut child = Command::new(env!("CARGO_BIN_EXE_porepatch"))
+        .args(["info", s(&store), "demo", "--json"])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    drop(child.stdout.take());
+    let out = child.wait_with_output().unwrap();
+    let err = stderr(&out);
+    assert_eq!(out.status.code(), Some(141), "stderr:\n{err}");
+    assert!(!err.contains("panicked"), "{err}");
+}
