@@ -7,10 +7,17 @@ use std::path::PathBuf;
 pub type Result<T, E = Error> = std::result::Result<T, E>;
 
 /// Everything that can go wrong reading or writing a PorePatch store.
+///
+/// New variants may be added in minor releases: match with a wildcard arm. The CLI maps each
+/// variant to an exit code (README, "Exit codes"): [`Error::Io`] is an environment problem (disk
+/// full, permissions), [`Error::RefConflict`] and [`Error::StoreBusy`] are worth retrying, every
+/// other variant is bad input or bad data.
 #[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
 pub enum Error {
-    /// An operating-system I/O error on a named path.
-    #[error("I/O error on {path}: {source}")]
+    /// An operating-system I/O error on a named path. A full disk or exhausted quota says so
+    /// first ("disk full"), so it is never mistaken for bad input.
+    #[error("{}", io_message(path, source))]
     Io {
         /// The file or directory being accessed.
         path: PathBuf,
@@ -115,10 +122,12 @@ pub enum Error {
         known: String,
     },
     /// A patch shard that is not a valid PorePatch shard (SPEC.md §3).
-    #[error("shard {id}: {reason}")]
+    #[error("shard {id}{}: {reason}", path.as_ref().map(|p| format!(" ({})", p.display())).unwrap_or_default())]
     InvalidShard {
         /// Shard object id.
         id: String,
+        /// The file the shard was read from, when it was read from a file.
+        path: Option<PathBuf>,
         /// The rule broken.
         reason: String,
     },
@@ -131,6 +140,30 @@ pub enum Error {
         kind: String,
         /// The rule broken.
         reason: String,
+        /// The decoder's own error, when the bytes did not decode.
+        #[source]
+        source: Option<BoxError>,
+    },
+    /// Encoding an object failed for a reason other than I/O (an I/O failure while encoding is
+    /// [`Error::Io`]).
+    #[error("encoding {what}: {source}")]
+    Encode {
+        /// What was being encoded (`shard`, `table:points`, `manifest`, …).
+        what: String,
+        /// The encoder's error.
+        #[source]
+        source: BoxError,
+    },
+    /// A size or count read from a file (or asked for) that is above what this reader accepts,
+    /// refused before anything is allocated for it.
+    #[error("{what} = {value}: above the limit of {limit}")]
+    LimitExceeded {
+        /// What was declared, naming the file or object (`table:points 1f…e2 raw_size`).
+        what: String,
+        /// The declared value.
+        value: u64,
+        /// The largest value accepted.
+        limit: u64,
     },
     /// An input file (COLMAP model, PLY, depth map, subject list, image) that breaks its format.
     #[error("{file}: {record}: {reason}")]
@@ -178,6 +211,29 @@ pub enum Error {
     },
 }
 
+/// A boxed error from a dependency (Arrow, Parquet, serde), kept as the [`Error`]'s source
+/// without putting the dependency's types into this crate's API.
+pub type BoxError = Box<dyn std::error::Error + Send + Sync + 'static>;
+
+/// True for an I/O error that means the disk (or the user's quota) is full.
+pub fn is_disk_full(e: &std::io::Error) -> bool {
+    // ENOSPC = 28, EDQUOT = 122 on Linux (the kinds are unstable on older toolchains' APIs).
+    e.kind() == std::io::ErrorKind::StorageFull
+        || e.kind() == std::io::ErrorKind::QuotaExceeded
+        || matches!(e.raw_os_error(), Some(28) | Some(122))
+}
+
+fn io_message(path: &std::path::Path, source: &std::io::Error) -> String {
+    if is_disk_full(source) {
+        format!(
+            "disk full: writing {} failed: {source} (free space and run the command again)",
+            path.display()
+        )
+    } else {
+        format!("I/O error on {}: {source}", path.display())
+    }
+}
+
 impl Error {
     /// Wraps an I/O error with the path it happened on.
     pub(crate) fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
@@ -197,6 +253,37 @@ impl Error {
             file: file.into(),
             record: record.to_string(),
             reason: reason.to_string(),
+        }
+    }
+
+    /// An [`Error::InvalidTable`] without a source error.
+    pub(crate) fn table(
+        id: impl Into<String>,
+        kind: impl Into<String>,
+        reason: impl Into<String>,
+    ) -> Self {
+        Error::InvalidTable {
+            id: id.into(),
+            kind: kind.into(),
+            reason: reason.into(),
+            source: None,
+        }
+    }
+
+    /// An [`Error::Encode`] wrapping a dependency's error; an I/O error inside it (a full disk
+    /// while writing through the encoder) becomes [`Error::Io`] on `path`.
+    pub(crate) fn encode(
+        what: impl Into<String>,
+        path: impl Into<PathBuf>,
+        source: impl Into<BoxError>,
+    ) -> Self {
+        let source = source.into();
+        match source.downcast::<std::io::Error>() {
+            Ok(io) => Error::io(path, *io),
+            Err(other) => Error::Encode {
+                what: what.into(),
+                source: other,
+            },
         }
     }
 

@@ -282,69 +282,134 @@ impl Manifest {
                 )));
             }
         }
+        for (kind, t) in self.tables.present() {
+            check_u32(&format!("tables.{}.rows", kind.name()), t.rows).map_err(&bad)?;
+        }
+        if self.tables.pairs_hard.is_some() && format_minor(&self.format) == Some(0) {
+            return Err(bad(format!(
+                "tables.pairs_hard is a format 1.1 member, but format = {:?}: a version with it must say {FORMAT_1_1:?} (SPEC.md §5.3)",
+                self.format
+            )));
+        }
         let mut next_label = 0u64;
         let mut rows = 0u64;
         let mut previous_subject: Option<&str> = None;
         for (i, s) in self.shards.iter().enumerate() {
-            if s.kind != ObjectKind::Shard {
-                return Err(bad(format!(
-                    "shards[{i}].kind = {:?}: must be \"shard\"",
-                    s.kind.as_str()
-                )));
-            }
-            if s.first_label != next_label {
-                return Err(bad(format!(
-                    "shards[{i}].first_label = {}: labels must continue from the previous shard ({next_label})",
-                    s.first_label
-                )));
-            }
-            if s.labels == 0 || s.rows < s.labels {
-                return Err(bad(format!(
-                    "shards[{i}] has {} rows for {} labels: every shard holds at least one label and every label at least one patch",
-                    s.rows, s.labels
-                )));
-            }
-            if previous_subject.is_some_and(|p| p > s.subject.as_str()) {
-                return Err(bad(format!(
-                    "shards[{i}].subject = {:?}: shards must be ordered by subject id",
-                    s.subject
-                )));
-            }
+            self.check_shard(i, s, next_label, previous_subject)
+                .map_err(&bad)?;
             previous_subject = Some(&s.subject);
+            // Each term is below 2^32 (check_shard), so the sums cannot wrap; the totals are
+            // bounded right after.
             next_label += s.labels;
             rows += s.rows;
+            if rows > u64::from(u32::MAX) || next_label > u64::from(u32::MAX) {
+                return Err(bad(format!(
+                    "shards[..={i}] hold {rows} patches / {next_label} labels: format 1 indexes patches and labels with u32 (at most {})",
+                    u32::MAX
+                )));
+            }
         }
-        if rows > u64::from(u32::MAX) || next_label > u64::from(u32::MAX) {
-            return Err(bad(format!(
-                "{rows} patches / {next_label} labels: format 1 indexes patches and labels with u32"
-            )));
+        self.check_stats(rows, next_label).map_err(&bad)
+    }
+
+    /// One shard reference: kind, label continuity, counts within u32, subject order.
+    fn check_shard(
+        &self,
+        i: usize,
+        s: &ShardRef,
+        next_label: u64,
+        previous_subject: Option<&str>,
+    ) -> std::result::Result<(), String> {
+        if s.kind != ObjectKind::Shard {
+            return Err(format!(
+                "shards[{i}].kind = {:?}: must be \"shard\"",
+                s.kind.as_str()
+            ));
         }
+        check_u32(&format!("shards[{i}].rows"), s.rows)?;
+        check_u32(&format!("shards[{i}].labels"), s.labels)?;
+        if s.first_label != next_label {
+            return Err(format!(
+                "shards[{i}].first_label = {}: labels must continue from the previous shard ({next_label})",
+                s.first_label
+            ));
+        }
+        if s.labels == 0 || s.rows < s.labels {
+            return Err(format!(
+                "shards[{i}] has {} rows for {} labels: every shard holds at least one label and every label at least one patch",
+                s.rows, s.labels
+            ));
+        }
+        let min_size = s.rows.saturating_mul(PATCH_BYTES as u64);
+        if s.raw_size < min_size {
+            return Err(format!(
+                "shards[{i}].raw_size = {}: {} rows of pixels alone need {min_size} bytes",
+                s.raw_size, s.rows
+            ));
+        }
+        if previous_subject.is_some_and(|p| p > s.subject.as_str()) {
+            return Err(format!(
+                "shards[{i}].subject = {:?}: shards must be ordered by subject id",
+                s.subject
+            ));
+        }
+        Ok(())
+    }
+
+    /// `stats` against the shard totals (SPEC.md §5.4), with checked sums.
+    fn check_stats(&self, rows: u64, labels: u64) -> std::result::Result<(), String> {
         let st = &self.stats;
         if st.patches_total != rows {
-            return Err(bad(format!(
+            return Err(format!(
                 "stats.patches_total = {}: shards hold {rows} rows",
                 st.patches_total
-            )));
+            ));
         }
-        if st.patches_train + st.patches_test + st.patches_holdout != rows {
-            return Err(bad(format!(
-                "stats.patches_train + patches_test + patches_holdout = {}: shards hold {rows} rows",
-                st.patches_train + st.patches_test + st.patches_holdout
-            )));
+        let split_sum = st
+            .patches_train
+            .checked_add(st.patches_test)
+            .and_then(|v| v.checked_add(st.patches_holdout));
+        if split_sum != Some(rows) {
+            return Err(format!(
+                "stats.patches_train + patches_test + patches_holdout = {} + {} + {}: shards hold {rows} rows",
+                st.patches_train, st.patches_test, st.patches_holdout
+            ));
         }
-        if st.dense_points != next_label || self.tables.points.rows != next_label {
-            return Err(bad(format!(
-                "stats.dense_points = {}, tables.points.rows = {}: shards hold {next_label} labels",
+        if st.dense_points != labels || self.tables.points.rows != labels {
+            return Err(format!(
+                "stats.dense_points = {}, tables.points.rows = {}: shards hold {labels} labels",
                 st.dense_points, self.tables.points.rows
-            )));
+            ));
         }
-        if self.tables.subjects.rows != st.subjects_ok + st.subjects_failed {
-            return Err(bad(format!(
-                "tables.subjects.rows = {}: stats count {} subjects",
-                self.tables.subjects.rows,
-                st.subjects_ok + st.subjects_failed
-            )));
+        let subjects = st.subjects_ok.checked_add(st.subjects_failed);
+        if subjects != Some(self.tables.subjects.rows) {
+            return Err(format!(
+                "tables.subjects.rows = {}: stats count {} ok + {} failed subjects",
+                self.tables.subjects.rows, st.subjects_ok, st.subjects_failed
+            ));
         }
+        Ok(())
+    }
+}
+
+/// The minor version of a `porepatch/<major>[.<minor>]` format string (0 when absent); `None`
+/// when it does not parse (`check_format` has refused such strings before this is asked).
+fn format_minor(format: &str) -> Option<u32> {
+    let version = format.strip_prefix("porepatch/")?;
+    match version.split_once('.') {
+        None => Some(0),
+        Some((_, minor)) => minor.parse().ok(),
+    }
+}
+
+/// A count that format 1 stores in u32 (patches, labels, table rows).
+fn check_u32(member: &str, value: u64) -> std::result::Result<(), String> {
+    if value > u64::from(u32::MAX) {
+        Err(format!(
+            "{member} = {value}: format 1 counts fit in u32 (at most {})",
+            u32::MAX
+        ))
+    } else {
         Ok(())
     }
 }
@@ -384,11 +449,22 @@ fn check_format(id: &str, value: &Value) -> Result<()> {
             id: id.to_string(),
             reason: format!("format = {format:?}: must start with \"porepatch/\""),
         })?;
-    let major_text = version.split('.').next().unwrap_or(version);
-    let major: u32 = major_text.parse().map_err(|_| Error::InvalidManifest {
-        id: id.to_string(),
-        reason: format!("format = {format:?}: must be porepatch/<major>[.<minor>]"),
-    })?;
+    let decimal = |t: &str| -> Option<u32> {
+        // Plain decimal digits only (no sign, no spaces), as SPEC.md §5.2 writes them.
+        (!t.is_empty() && t.bytes().all(|b| b.is_ascii_digit()))
+            .then(|| t.parse().ok())
+            .flatten()
+    };
+    let (major_text, minor_text) = match version.split_once('.') {
+        Some((major, minor)) => (major, Some(minor)),
+        None => (version, None),
+    };
+    let major = decimal(major_text)
+        .filter(|_| minor_text.is_none_or(|m| decimal(m).is_some()))
+        .ok_or_else(|| Error::InvalidManifest {
+            id: id.to_string(),
+            reason: format!("format = {format:?}: must be porepatch/<major>[.<minor>]"),
+        })?;
     if major != FORMAT_MAJOR {
         return Err(Error::UnsupportedFormat {
             id: id.to_string(),

@@ -2,6 +2,7 @@
 //! holding exactly one record batch, readable zero-copy from a memory map.
 
 use std::io::Write;
+use std::path::Path;
 use std::sync::Arc;
 
 use arrow_array::{
@@ -46,9 +47,24 @@ pub fn shard_schema() -> SchemaRef {
     ]))
 }
 
-/// Encodes one shard: `meta[i]` describes the patch `pixels[i*4096 .. (i+1)*4096]`.
-/// Rows must already be in (label, image_id) order; the caller (the version writer) sorts.
-pub fn write_shard(meta: &[PatchMeta], pixels: Vec<u8>, out: &mut dyn Write) -> Result<()> {
+/// An Arrow error while writing a shard to `path`: an I/O failure (a full disk) stays an
+/// [`Error::Io`] on that path, anything else is an [`Error::Encode`].
+fn arrow_error(e: arrow_schema::ArrowError, path: &Path) -> Error {
+    match e {
+        arrow_schema::ArrowError::IoError(_, io) => Error::io(path, io),
+        other => Error::encode("shard", path, other),
+    }
+}
+
+/// Encodes one shard into `out` (which writes to `path`, named in errors): `meta[i]` describes
+/// the patch `pixels[i*4096 .. (i+1)*4096]`. Rows must already be in (label, image_id) order;
+/// the caller (the version writer) sorts.
+pub fn write_shard(
+    meta: &[PatchMeta],
+    pixels: Vec<u8>,
+    out: &mut dyn Write,
+    path: &Path,
+) -> Result<()> {
     if pixels.len() != meta.len() * PATCH_BYTES {
         return Err(Error::input(
             "shard pixels",
@@ -70,15 +86,14 @@ pub fn write_shard(meta: &[PatchMeta], pixels: Vec<u8>, out: &mut dyn Write) -> 
             Arc::new(Float32Array::from_iter_values(meta.iter().map(|m| m.y))),
             Arc::new(
                 FixedSizeBinaryArray::try_new(PATCH_BYTES as i32, Buffer::from_vec(pixels), None)
-                    .map_err(|e| Error::input("shard pixels", "buffer", e.to_string()))?,
+                    .map_err(|e| arrow_error(e, path))?,
             ),
         ],
     )
-    .map_err(|e| Error::input("shard batch", meta.len(), e.to_string()))?;
+    .map_err(|e| arrow_error(e, path))?;
     // Default IPC options are the format's: metadata V5, 64-byte alignment, no compression.
     let options = IpcWriteOptions::default();
-    let arrow_err =
-        |e: arrow_schema::ArrowError| Error::input("shard encoding", "arrow", e.to_string());
+    let arrow_err = |e: arrow_schema::ArrowError| arrow_error(e, path);
     let mut writer = FileWriter::try_new_with_options(out, &schema, options).map_err(arrow_err)?;
     writer.write(&batch).map_err(arrow_err)?;
     writer.finish().map_err(arrow_err)?;
@@ -152,6 +167,7 @@ pub fn decode_shard(
 ) -> Result<ShardColumns> {
     let bad = |reason: String| Error::InvalidShard {
         id: id.to_string(),
+        path: None,
         reason,
     };
     let len = buf.len();
@@ -252,7 +268,14 @@ fn downcast<T: Array + Clone + 'static>(array: &arrow_array::ArrayRef) -> T {
 }
 
 fn check_rows(c: &ShardColumns, first_label: u64, labels: u64) -> std::result::Result<(), String> {
-    let end_label = first_label + labels;
+    let end_label = first_label
+        .checked_add(labels)
+        .filter(|&e| e <= u64::from(u32::MAX) + 1)
+        .ok_or_else(|| {
+            format!(
+                "first_label {first_label} + labels {labels}: beyond the u32 labels of format 1"
+            )
+        })?;
     let mut previous: Option<(u32, u32)> = None;
     let mut distinct = 0u64;
     for row in 0..c.len() {

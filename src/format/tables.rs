@@ -304,18 +304,14 @@ pub fn pairs_batch_as(kind: TableKind, rows: &[PairRow]) -> Result<RecordBatch> 
 
 fn make_batch(kind: TableKind, columns: Vec<ArrayRef>) -> Result<RecordBatch> {
     RecordBatch::try_new(Arc::new(table_schema(kind)), columns)
-        .map_err(|e| Error::input(ObjectKind::Table(kind).as_str(), "batch", e.to_string()))
+        .map_err(|e| Error::encode(ObjectKind::Table(kind).as_str(), "<memory>", e))
 }
 
 /// Writes a batch as a Parquet file with the format's fixed writer settings (zstd level 3, one
 /// row group per 1 Mi rows, `created_by = "porepatch"`), so equal rows give equal bytes.
 pub fn write_parquet(kind: TableKind, batch: &RecordBatch) -> Result<Vec<u8>> {
     let err = |e: parquet::errors::ParquetError| {
-        Error::input(
-            ObjectKind::Table(kind).as_str(),
-            "parquet encoding",
-            e.to_string(),
-        )
+        Error::encode(ObjectKind::Table(kind).as_str(), "<memory>", e)
     };
     // Invariant: 3 is inside zstd's level range.
     let level = ZstdLevel::try_new(3).expect("zstd level 3 is valid");
@@ -346,13 +342,16 @@ pub fn read_parquet(
     bytes: Vec<u8>,
     columns: Option<&[&str]>,
 ) -> Result<TableData> {
-    let bad = |reason: String| Error::InvalidTable {
+    let bad = |reason: String| Error::table(id, ObjectKind::Table(kind).as_str(), reason);
+    // The decoder's error stays the source, so callers can inspect it.
+    let broken = |what: &str, e: parquet::errors::ParquetError| Error::InvalidTable {
         id: id.to_string(),
         kind: ObjectKind::Table(kind).as_str().to_string(),
-        reason,
+        reason: format!("{what}: {e}"),
+        source: Some(Box::new(e)),
     };
     let builder = ParquetRecordBatchReaderBuilder::try_new(bytes::Bytes::from(bytes))
-        .map_err(|e| bad(format!("not a readable Parquet file: {e}")))?;
+        .map_err(|e| broken("not a readable Parquet file", e))?;
     let mut builder = builder;
     if let Some(names) = columns {
         let schema = builder.schema().clone();
@@ -369,11 +368,16 @@ pub fn read_parquet(
     let reader = builder
         .with_batch_size(64 * 1024)
         .build()
-        .map_err(|e| bad(format!("reader: {e}")))?;
+        .map_err(|e| broken("reader", e))?;
     let mut batches = Vec::new();
     let mut rows = 0;
     for batch in reader {
-        let batch = batch.map_err(|e| bad(format!("decoding: {e}")))?;
+        let batch = batch.map_err(|e| Error::InvalidTable {
+            id: id.to_string(),
+            kind: ObjectKind::Table(kind).as_str().to_string(),
+            reason: format!("decoding: {e}"),
+            source: Some(Box::new(e)),
+        })?;
         rows += batch.num_rows();
         batches.push(batch);
     }
@@ -392,11 +396,7 @@ impl TableData {
     }
 
     fn bad(&self, reason: String) -> Error {
-        Error::InvalidTable {
-            id: self.id.clone(),
-            kind: ObjectKind::Table(self.kind).as_str().to_string(),
-            reason,
-        }
+        Error::table(&self.id, ObjectKind::Table(self.kind).as_str(), reason)
     }
 
     fn column(&self, batch: &RecordBatch, name: &str, dt: &DataType) -> Result<ArrayRef> {

@@ -84,14 +84,19 @@ fn table(
     let Some(t) = manifest.tables.get(kind) else {
         return Ok(None);
     };
-    let bytes = store.get(&t.id, t.kind, Some(t.raw_size), t.raw_size)?;
+    let bytes = store.get(
+        &t.id,
+        t.kind,
+        Some(t.raw_size),
+        crate::store::MAX_TABLE_BYTES,
+    )?;
     let data = read_parquet(&t.id.to_hex(), kind, bytes, columns)?;
     if data.rows() as u64 != t.rows {
-        return Err(Error::InvalidTable {
-            id: t.id.to_hex(),
-            kind: t.kind.to_string(),
-            reason: format!("{} rows, manifest declares {}", data.rows(), t.rows),
-        });
+        return Err(Error::table(
+            t.id.to_hex(),
+            t.kind.to_string(),
+            format!("{} rows, manifest declares {}", data.rows(), t.rows),
+        ));
     }
     Ok(Some(data))
 }
@@ -116,10 +121,8 @@ impl Dataset {
         let labels = points.primitive::<UInt32Type>("label")?;
         let n_views = points.primitive::<UInt32Type>("n_views")?;
         let points_ref = &manifest.tables.points;
-        let bad_points = |reason: String| Error::InvalidTable {
-            id: points_ref.id.to_hex(),
-            kind: points_ref.kind.to_string(),
-            reason,
+        let bad_points = |reason: String| {
+            Error::table(points_ref.id.to_hex(), points_ref.kind.to_string(), reason)
         };
         let mut label_offsets = Vec::with_capacity(labels.len() + 1);
         label_offsets.push(0u32);
@@ -143,12 +146,23 @@ impl Dataset {
         shard_starts.push(0u64);
         for (i, s) in manifest.shards.iter().enumerate() {
             let start = *shard_starts.last().unwrap_or(&0);
-            let (l0, l1) = (s.first_label as usize, (s.first_label + s.labels) as usize);
-            let expect = u64::from(label_offsets[l1]) - u64::from(label_offsets[l0]);
-            if expect != s.rows || u64::from(label_offsets[l0]) != start {
+            // The manifest was validated (labels continue, Σ labels = points rows), but a
+            // bad index here must be an error, not a panic.
+            let (l0, l1) = (
+                s.first_label as usize,
+                s.first_label.saturating_add(s.labels) as usize,
+            );
+            let (Some(&o0), Some(&o1)) = (label_offsets.get(l0), label_offsets.get(l1)) else {
                 return Err(bad_points(format!(
-                    "n_views of labels {l0}..{l1} sum to {expect} from patch {}, manifest shards[{i}] holds {} rows from patch {start}",
-                    label_offsets[l0], s.rows
+                    "manifest shards[{i}] holds labels {l0}..{l1}, the points table has {} labels",
+                    label_offsets.len() - 1
+                )));
+            };
+            let expect = u64::from(o1) - u64::from(o0);
+            if expect != s.rows || u64::from(o0) != start {
+                return Err(bad_points(format!(
+                    "n_views of labels {l0}..{l1} sum to {expect} from patch {o0}, manifest shards[{i}] holds {} rows from patch {start}",
+                    s.rows
                 )));
             }
             shard_starts.push(start + s.rows);
@@ -271,12 +285,21 @@ impl Dataset {
         let len = mmap.len();
         let ptr = NonNull::new(mmap.as_ptr() as *mut u8).ok_or_else(|| Error::InvalidShard {
             id: r.id.to_hex(),
+            path: Some(path.clone()),
             reason: "empty mapping".into(),
         })?;
         // SAFETY: `ptr` points at `len` readable bytes owned by `mmap`, which the Buffer keeps
         // alive (Arc) for as long as any slice of it exists; the bytes are never written.
         let buffer = unsafe { Buffer::from_custom_allocation(ptr, len, Arc::new(mmap)) };
-        let columns = decode_shard(&r.id.to_hex(), buffer, r.rows, r.first_label, r.labels)?;
+        let columns = decode_shard(&r.id.to_hex(), buffer, r.rows, r.first_label, r.labels)
+            .map_err(|e| match e {
+                Error::InvalidShard { id, reason, .. } => Error::InvalidShard {
+                    id,
+                    path: Some(path.clone()),
+                    reason,
+                },
+                other => other,
+            })?;
         // Rows must agree with the CSR built from the points table.
         let base = self.shard_starts[s] as usize;
         for row in 0..columns.len() {
@@ -285,6 +308,7 @@ impl Dataset {
             if g < self.label_offsets[label] || g >= self.label_offsets[label + 1] {
                 return Err(Error::InvalidShard {
                     id: r.id.to_hex(),
+                    path: Some(path.clone()),
                     reason: format!("row {row} has label {label}, but the points table places patch {g} outside that label"),
                 });
             }
@@ -416,28 +440,28 @@ impl Dataset {
         for (row, p) in pairs.iter().enumerate() {
             let worst = p.patch_a.max(p.patch_b) as usize;
             if worst >= self.len() {
-                return Err(Error::InvalidTable {
+                return Err(Error::table(
                     id,
-                    kind: ObjectKind::Table(kind).to_string(),
-                    reason: format!(
+                    ObjectKind::Table(kind).to_string(),
+                    format!(
                         "row {row}: patch {worst} out of range (the version has {} patches)",
                         self.len()
                     ),
-                });
+                ));
             }
             let same = self.label_of(p.patch_a as usize)? == self.label_of(p.patch_b as usize)?;
             if same != p.is_match {
-                return Err(Error::InvalidTable {
+                return Err(Error::table(
                     id,
-                    kind: ObjectKind::Table(kind).to_string(),
-                    reason: format!(
+                    ObjectKind::Table(kind).to_string(),
+                    format!(
                         "row {row}: is_match = {} but patches {} and {} {} the same label",
                         p.is_match,
                         p.patch_a,
                         p.patch_b,
                         if same { "have" } else { "do not have" }
                     ),
-                });
+                ));
             }
         }
         Ok(pairs)
@@ -447,11 +471,7 @@ impl Dataset {
 /// Patch ranges per subject, checked against the subjects table.
 fn subject_ranges(manifest: &Manifest, subjects: &[SubjectRow]) -> Result<Vec<Range<u32>>> {
     let t = &manifest.tables.subjects;
-    let bad = |reason: String| Error::InvalidTable {
-        id: t.id.to_hex(),
-        kind: t.kind.to_string(),
-        reason,
-    };
+    let bad = |reason: String| Error::table(t.id.to_hex(), t.kind.to_string(), reason);
     let mut out = Vec::with_capacity(subjects.len());
     let mut shard = 0usize;
     let mut start = 0u64;

@@ -65,6 +65,14 @@ pub fn write_atomic(tmp_dir: &Path, target: &Path, bytes: &[u8]) -> Result<()> {
     result
 }
 
+/// Reads at most `limit` bytes of a file (for small files whose size must not be trusted).
+pub fn read_at_most(path: &Path, limit: usize) -> io::Result<Vec<u8>> {
+    use std::io::Read;
+    let mut out = Vec::new();
+    File::open(path)?.take(limit as u64).read_to_end(&mut out)?;
+    Ok(out)
+}
+
 /// Opens (creating) a lock file.
 pub fn lock_file(path: &Path) -> Result<File> {
     OpenOptions::new()
@@ -114,5 +122,39 @@ impl<W: Write> Write for HashingWriter<W> {
 
     fn flush(&mut self) -> io::Result<()> {
         self.inner.flush()
+    }
+}
+
+/// A byte buffer whose growth fails with [`io::ErrorKind::OutOfMemory`] instead of aborting the
+/// process, for reads whose size comes from a file.
+pub struct FallibleVec(Vec<u8>);
+
+impl FallibleVec {
+    /// An empty buffer with room for `capacity` bytes (allocated fallibly).
+    pub fn with_capacity(capacity: usize) -> io::Result<Self> {
+        let mut v = Vec::new();
+        v.try_reserve_exact(capacity).map_err(out_of_memory)?;
+        Ok(FallibleVec(v))
+    }
+
+    /// The bytes written.
+    pub fn into_inner(self) -> Vec<u8> {
+        self.0
+    }
+}
+
+fn out_of_memory(e: std::collections::TryReserveError) -> io::Error {
+    io::Error::new(io::ErrorKind::OutOfMemory, format!("cannot allocate: {e}"))
+}
+
+impl Write for FallibleVec {
+    fn write(&mut self, buf: &[u8]) -> io::Result<usize> {
+        self.0.try_reserve(buf.len()).map_err(out_of_memory)?;
+        self.0.extend_from_slice(buf);
+        Ok(buf.len())
+    }
+
+    fn flush(&mut self) -> io::Result<()> {
+        Ok(())
     }
 }

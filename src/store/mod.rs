@@ -39,11 +39,18 @@ use crate::format::manifest::ObjectRef;
 use crate::format::{ObjectId, ObjectKind, VersionId};
 pub(crate) use fsutil::{create_new as create_file, is_not_found, temp_path};
 
+/// The path an object writer names in an I/O error on the stream [`Store::put_with`] hands it;
+/// `put_with` reports such errors on the temp file being written.
+pub const OBJECT_STREAM: &str = "<object being written>";
 /// The store-format string written to `porepatch-store.json`.
 pub const STORE_FORMAT: &str = "porepatch-store/1";
 /// Largest manifest a reader accepts (decompression and allocation guard).
 pub const MAX_MANIFEST_BYTES: u64 = 64 << 20;
+/// Largest table a reader loads into memory (4 GiB: about 50 million points-table rows).
+pub const MAX_TABLE_BYTES: u64 = 4 << 30;
 const CONFIG_FILE: &str = "porepatch-store.json";
+/// Bytes of the store configuration read at most (it is about 50).
+const MAX_CONFIG_BYTES: usize = 4096;
 
 /// How a store keeps object bytes. A property of the store, never of a version: the same
 /// version has the same object ids and raw sizes in every store.
@@ -72,6 +79,14 @@ impl Encoding {
             _ => None,
         }
     }
+}
+
+/// The exact bytes of `porepatch-store.json` for a store of `encoding` (SPEC.md §2.2).
+fn config_bytes(encoding: Encoding) -> String {
+    format!(
+        "{{\"encoding\":\"{}\",\"format\":\"{STORE_FORMAT}\"}}\n",
+        encoding.as_str()
+    )
 }
 
 /// What a ref must hold for an update to go ahead (compare-and-swap).
@@ -115,10 +130,7 @@ impl Store {
             let d = root.join(dir);
             fs::create_dir_all(&d).map_err(|e| Error::io(&d, e))?;
         }
-        let config = format!(
-            "{{\"encoding\":\"{}\",\"format\":\"{STORE_FORMAT}\"}}\n",
-            encoding.as_str()
-        );
+        let config = config_bytes(encoding);
         fsutil::write_atomic(
             &root.join("tmp"),
             &root.join(CONFIG_FILE),
@@ -144,7 +156,7 @@ impl Store {
             given.to_path_buf()
         };
         let config_path = root.join(CONFIG_FILE);
-        let bytes = fs::read(&config_path).map_err(|e| {
+        let bytes = fsutil::read_at_most(&config_path, MAX_CONFIG_BYTES).map_err(|e| {
             if is_not_found(&e) {
                 Error::InvalidStore {
                     path: root.clone(),
@@ -173,6 +185,15 @@ impl Store {
             path: root.clone(),
             reason: format!("{CONFIG_FILE}: encoding {enc_text:?} is not raw|zstd"),
         })?;
+        let expected = config_bytes(encoding);
+        if bytes != expected.as_bytes() {
+            return Err(Error::InvalidStore {
+                path: root,
+                reason: format!(
+                    "{CONFIG_FILE} must be exactly {expected:?} (SPEC.md §2.2: no other members, no whitespace, one newline)"
+                ),
+            });
+        }
         Ok(Store { root, encoding })
     }
 
@@ -243,13 +264,13 @@ impl Store {
     /// Stores `bytes` as an object of `kind`. Re-putting an existing object is a no-op.
     pub fn put(&self, kind: ObjectKind, bytes: &[u8]) -> Result<ObjectRef> {
         self.put_with(kind, &mut |w: &mut dyn Write| {
-            w.write_all(bytes)
-                .map_err(|e| Error::io("<object stream>", e))
+            w.write_all(bytes).map_err(|e| Error::io(OBJECT_STREAM, e))
         })
     }
 
     /// Stores the bytes `write` produces, streamed to a temp file (hashed on the way, compressed
-    /// in a zstd store), then renamed into place once complete and synced.
+    /// in a zstd store), then renamed into place once complete and synced. An I/O error `write`
+    /// reports on the path [`OBJECT_STREAM`] is reported on the temp file instead.
     pub fn put_with(
         &self,
         kind: ObjectKind,
@@ -257,7 +278,12 @@ impl Store {
     ) -> Result<ObjectRef> {
         let _lock = self.lock_shared()?;
         let temp = temp_path(&self.tmp_dir(), "obj");
-        let result = self.write_temp_object(&temp, write);
+        let result = self.write_temp_object(&temp, write).map_err(|e| match e {
+            Error::Io { path, source } if path == Path::new(OBJECT_STREAM) => {
+                Error::io(&temp, source)
+            }
+            other => other,
+        });
         let (hash, raw_size) = match result {
             Ok(v) => v,
             Err(e) => {
@@ -354,6 +380,7 @@ impl Store {
         let mut hashing = fsutil::HashingWriter::new(out);
         let copied =
             std::io::copy(&mut limited, &mut hashing).map_err(|e| match self.encoding {
+                _ if e.kind() == std::io::ErrorKind::OutOfMemory => Error::io(&path, e),
                 Encoding::Zstd => Error::BadCompression {
                     id: id.to_hex(),
                     path: path.clone(),
@@ -404,7 +431,9 @@ impl Store {
     }
 
     /// Reads an object's raw bytes, hash-verified. `expected_size` is the manifest's raw size
-    /// (also the decompression bound); without it the bound is `limit`.
+    /// (also the decompression bound); without it the bound is `limit`. A declared size above
+    /// `limit`, or one the object file contradicts (raw store), is refused before anything is
+    /// allocated; memory then grows only with bytes actually read, fallibly.
     pub fn get(
         &self,
         id: &ObjectId,
@@ -412,9 +441,34 @@ impl Store {
         expected_size: Option<u64>,
         limit: u64,
     ) -> Result<Vec<u8>> {
-        let mut out = Vec::with_capacity(expected_size.unwrap_or(0).min(limit) as usize);
+        if let Some(declared) = expected_size.filter(|&e| e > limit) {
+            return Err(Error::LimitExceeded {
+                what: format!("{kind} object {id}: declared raw_size"),
+                value: declared,
+                limit,
+            });
+        }
+        let bound = expected_size.unwrap_or(limit);
+        let first = match self.encoding {
+            Encoding::Raw => {
+                let path = self.object_path(id);
+                let len = self.check_raw_file(&path, id, kind.as_str(), expected_size, false)?;
+                if len > bound {
+                    return Err(Error::LimitExceeded {
+                        what: format!("{kind} object {id} ({})", path.display()),
+                        value: len,
+                        limit: bound,
+                    });
+                }
+                len
+            }
+            // The decoded size is only known by decoding; start small.
+            Encoding::Zstd => bound.min(1 << 20),
+        };
+        let mut out = fsutil::FallibleVec::with_capacity(first as usize)
+            .map_err(|e| Error::io(self.object_path(id), e))?;
         self.copy_verified(id, kind.as_str(), expected_size, limit, &mut out)?;
-        Ok(out)
+        Ok(out.into_inner())
     }
 
     /// A local file holding the raw bytes of `obj`, for memory mapping.

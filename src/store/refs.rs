@@ -7,6 +7,9 @@ use super::{fsutil, is_not_found, RefExpect, Store};
 use crate::error::{Error, Result};
 use crate::format::{ObjectId, ObjectKind, VersionId};
 
+/// Bytes of a ref file: 64 hex digits and `\n`.
+const REF_BYTES: usize = 65;
+
 /// Checks a ref name: 1–128 characters of `A–Z a–z 0–9 . _ -`, not starting with `.` or `-`.
 pub fn check_ref_name(name: &str) -> Result<()> {
     let ok_char = |c: char| c.is_ascii_alphanumeric() || matches!(c, '.' | '_' | '-');
@@ -35,19 +38,24 @@ impl Store {
     /// The version a ref holds, or `None` if the ref does not exist.
     pub fn read_ref(&self, name: &str) -> Result<Option<VersionId>> {
         let path = self.ref_path(name)?;
-        match fs::read_to_string(&path) {
-            Ok(text) => ObjectId::parse(text.trim_end_matches('\n'))
-                .map(Some)
-                .map_err(|_| Error::InvalidStore {
-                    path: path.clone(),
-                    reason: format!(
-                        "ref file holds {:?}, not a version id",
-                        text.chars().take(80).collect::<String>()
-                    ),
-                }),
-            Err(e) if is_not_found(&e) => Ok(None),
-            Err(e) => Err(Error::io(&path, e)),
-        }
+        // A ref is exactly 65 bytes; read one more so a longer file is refused, not loaded.
+        let bytes = match fsutil::read_at_most(&path, REF_BYTES + 1) {
+            Ok(b) => b,
+            Err(e) if is_not_found(&e) => return Ok(None),
+            Err(e) => return Err(Error::io(&path, e)),
+        };
+        let id = (bytes.len() == REF_BYTES && bytes.last() == Some(&b'\n'))
+            .then(|| std::str::from_utf8(&bytes[..REF_BYTES - 1]).ok())
+            .flatten()
+            .and_then(|hex| ObjectId::parse(hex).ok());
+        id.map(Some).ok_or_else(|| Error::InvalidStore {
+            path: path.clone(),
+            reason: format!(
+                "ref file holds {:?}{}: a ref is 64 lowercase hex digits and one \\n (SPEC.md §2.5)",
+                String::from_utf8_lossy(&bytes[..bytes.len().min(80)]),
+                if bytes.len() > REF_BYTES { " and more" } else { "" }
+            ),
+        })
     }
 
     /// Resolves a ref name or a full 64-hex version id to a version id held in this store.

@@ -395,7 +395,8 @@ impl<'s> VersionWriter<'s> {
                     .map_err(|e| Error::io(path, e))?;
                 let mut pixels = Some(pixels);
                 let obj = store.put_with(ObjectKind::Shard, &mut |w| {
-                    write_shard(&meta, pixels.take().unwrap_or_default(), w)
+                    let path = std::path::Path::new(crate::store::OBJECT_STREAM);
+                    write_shard(&meta, pixels.take().unwrap_or_default(), w, path)
                 })?;
                 progress.advance(rows.len() as u64);
                 Ok(ShardRef {

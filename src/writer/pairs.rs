@@ -57,7 +57,8 @@ pub fn random_pairs(universe: &PairUniverse<'_>, count: usize, seed: u64) -> Vec
         return Vec::new();
     }
     let mut rng = SplitMix64::new(seed);
-    let mut out = Vec::with_capacity(count);
+    // Grows as pairs are made; `count` alone never sizes an allocation.
+    let mut out = Vec::with_capacity(count.min(1 << 20));
     for i in 0..count {
         if i % 2 == 0 {
             let (first, n) = multi[rng.below(multi.len() as u64) as usize];

@@ -3,6 +3,7 @@
 mod build_cmd;
 mod convert_cmd;
 mod eval_cmd;
+mod exit;
 mod mine_cmd;
 mod progress;
 mod report;
@@ -184,7 +185,19 @@ fn run(cli: Cli) -> porepatch::Result<ExitCode> {
             }
         }
         Command::Verify { store, json } => {
-            let store = Store::open(&store)?;
+            let store = match Store::open(&store) {
+                Ok(s) => s,
+                // A store whose config exists but is unusable failed the check; a path that is
+                // not a store at all is bad input (exit 2).
+                Err(e @ porepatch::Error::InvalidStore { .. })
+                    if store.join("porepatch-store.json").is_file() =>
+                {
+                    println!("BAD  store {}: {e}", store.display());
+                    println!("FAILED: the store configuration is unusable");
+                    return Ok(ExitCode::from(exit::CHECK_FAILED));
+                }
+                Err(e) => return Err(e),
+            };
             let bar = progress::Bar::new();
             let rep = store.verify(&bar)?;
             drop(bar);
@@ -205,7 +218,7 @@ fn run(cli: Cli) -> porepatch::Result<ExitCode> {
                 );
             }
             if !rep.is_ok() {
-                return Ok(ExitCode::from(1));
+                return Ok(ExitCode::from(exit::CHECK_FAILED));
             }
         }
         Command::Gc { store } => {
@@ -317,7 +330,7 @@ fn quiet_broken_pipe() {
             .or_else(|| payload.downcast_ref::<&str>().copied())
             .unwrap_or("");
         if message.contains("failed printing to stdout") && message.contains("Broken pipe") {
-            std::process::exit(141);
+            std::process::exit(i32::from(exit::BROKEN_PIPE));
         }
         default(info);
     }));
@@ -329,7 +342,7 @@ fn main() -> ExitCode {
         Ok(code) => code,
         Err(e) => {
             eprintln!("error: {e}");
-            ExitCode::from(2)
+            ExitCode::from(exit::of(&e))
         }
     }
 }

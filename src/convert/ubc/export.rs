@@ -12,6 +12,9 @@ use rayon::prelude::*;
 use super::bmp::{encode_sheet, CELLS};
 use super::m50::{self, select};
 use super::{ExportOptions, ExportReport, M50File, PairOrigin, DEFAULT_PAIRS, M50_SEED};
+
+/// The largest m50 file export writes (its patch ids are u32 like the format's).
+pub const MAX_M50_PAIRS: u64 = u32::MAX as u64;
 use crate::error::{Error, Result};
 use crate::format::{PairRow, PATCH_BYTES};
 use crate::load::Dataset;
@@ -235,6 +238,18 @@ fn publish(tmp: &Path, out: &Path, parent: &Path, base: &str) -> Result<()> {
 /// The m50 sizes to write, ascending and unique (module docs, rule 1).
 fn requested_sizes(ds: &Dataset, options: &ExportOptions) -> Result<Vec<usize>> {
     let (recorded_sizes, _) = m50::recorded(&ds.manifest().provenance);
+    if let Some(recorded) = &recorded_sizes {
+        // An import records the sizes of the m50 files whose pairs its table holds, so no
+        // recorded size exceeds the table: a larger one is forged, and would size a draw.
+        let rows = ds.manifest().tables.pairs.rows;
+        if let Some(&bad) = recorded.iter().find(|&&s| s as u64 > rows) {
+            return Err(Error::LimitExceeded {
+                what: "provenance.builder.options.m50_sizes entry (an imported version records the sizes of the m50 files its pairs table holds)".into(),
+                value: bad as u64,
+                limit: rows,
+            });
+        }
+    }
     let mut sizes = options
         .pair_sizes
         .clone()
@@ -242,6 +257,13 @@ fn requested_sizes(ds: &Dataset, options: &ExportOptions) -> Result<Vec<usize>> 
         .unwrap_or_else(|| vec![DEFAULT_PAIRS]);
     sizes.sort_unstable();
     sizes.dedup();
+    if let Some(&bad) = sizes.iter().find(|&&s| s as u64 > MAX_M50_PAIRS) {
+        return Err(Error::LimitExceeded {
+            what: "m50 size".into(),
+            value: bad as u64,
+            limit: MAX_M50_PAIRS,
+        });
+    }
     if let Some(&bad) = sizes.iter().find(|&&s| s < 2) {
         return Err(Error::input(
             "m50 size",
@@ -297,11 +319,21 @@ fn m50_files(
     let mut out = Vec::new();
     let mut rest = Vec::new();
     for &n in sizes {
-        let segment = segments.iter().find(|s| s.size == n).and_then(|s| {
-            let rows = local_of_row.get(s.start..s.end)?;
-            let pairs: Option<Vec<PairRow>> = rows.iter().copied().collect();
-            Some((s.file.clone(), pairs?))
-        });
+        let segment = match segments.iter().find(|s| s.size == n) {
+            None => None,
+            Some(s) => {
+                let file = m50::segment_file_name(&s.file, s.size).ok_or_else(|| {
+                    Error::input(
+                        "provenance.builder.options.m50_segments[].file",
+                        format!("{:?}", s.file),
+                        format!("must be an m50 file name m50_<n>_<a>_<b>.txt with n = the segment's size {} (export rebuilds the name from those numbers and never writes a path taken from a manifest)", s.size),
+                    )
+                })?;
+                let rows = local_of_row.get(s.start..s.end);
+                let pairs: Option<Vec<PairRow>> = rows.and_then(|r| r.iter().copied().collect());
+                pairs.map(|p| (file, p))
+            }
+        };
         match segment {
             Some((file, pairs)) => out.push((n, file, pairs, PairOrigin::Recorded)),
             None => rest.push(n),

@@ -14,26 +14,45 @@ pub(super) fn file_name(n: usize) -> String {
     format!("m50_{n}_{n}_0.txt")
 }
 
-/// The size an m50 file name declares: `m50_<n>_<a>_<b>.txt` with decimal numbers.
-pub(super) fn size_of_name(name: &str) -> Option<usize> {
+/// The three numbers of an m50 file name `m50_<n>_<a>_<b>.txt` (decimal, no leading zeros
+/// except `0` itself); `None` for any other name.
+fn name_numbers(name: &str) -> Option<[u64; 3]> {
     let parts: Vec<&str> = name
         .strip_prefix("m50_")?
         .strip_suffix(".txt")?
         .split('_')
         .collect();
-    let numeric = |p: &&str| !p.is_empty() && p.bytes().all(|b| b.is_ascii_digit());
-    if parts.len() == 3 && parts.iter().all(numeric) {
-        parts[0].parse().ok()
-    } else {
-        None
+    let number = |p: &str| -> Option<u64> {
+        let canonical = !p.is_empty()
+            && p.bytes().all(|b| b.is_ascii_digit())
+            && (p == "0" || !p.starts_with('0'));
+        canonical.then(|| p.parse().ok()).flatten()
+    };
+    match parts.as_slice() {
+        [n, a, b] => Some([number(n)?, number(a)?, number(b)?]),
+        _ => None,
     }
+}
+
+/// The size an m50 file name declares: `m50_<n>_<a>_<b>.txt` with decimal numbers.
+pub(super) fn size_of_name(name: &str) -> Option<usize> {
+    name_numbers(name).and_then(|[n, _, _]| usize::try_from(n).ok())
+}
+
+/// The file name to write for a segment an import recorded: rebuilt from the three numbers of
+/// the recorded name, which must be a well-formed m50 name of the segment's size. The name is
+/// never used as given, so a manifest cannot make export write outside its directory.
+pub(super) fn segment_file_name(recorded: &str, size: usize) -> Option<String> {
+    let [n, a, b] = name_numbers(recorded)?;
+    (usize::try_from(n).ok() == Some(size)).then(|| format!("m50_{n}_{a}_{b}.txt"))
 }
 
 /// The first `⌈n/2⌉` matching and first `⌊n/2⌋` non-matching pairs of `seq`, in `seq` order;
 /// `None` when `seq` has too few of either.
 pub(super) fn select(seq: &[PairRow], n: usize) -> Option<Vec<PairRow>> {
     let (mut pos, mut neg) = (n.div_ceil(2), n / 2);
-    let mut out = Vec::with_capacity(n);
+    // `n` may come from a manifest: never reserve more than `seq` can fill.
+    let mut out = Vec::with_capacity(n.min(seq.len()));
     for p in seq {
         if pos == 0 && neg == 0 {
             break;

@@ -1,0 +1,317 @@
+//! Crafted stores (correctly hashed, so every object is "valid" by its id) that once reached a
+//! panic, an abort or a write outside the target: each is now a typed error naming the object.
+
+mod common;
+
+use common::{hand_made, temp_store, write_ref};
+use porepatch::convert::ubc::{export_ubc, ExportOptions, IMPORT_BUILDER};
+use porepatch::format::{ObjectKind, TableKind};
+use porepatch::{Dataset, Encoding, Error, NoProgress, PairSource, RefExpect, Store};
+use serde_json::{json, Value};
+
+/// A raw store with the hand-made version (with 40 random test pairs) at `main`, and its
+/// manifest as JSON.
+fn good(encoding: Encoding) -> (tempfile::TempDir, Store, Value) {
+    let (dir, store) = temp_store(encoding);
+    let pairs = PairSource::Random { count: 40, seed: 3 };
+    let id = write_ref(&store, "main", &hand_made(), pairs);
+    let bytes = store.get(&id, ObjectKind::Manifest, None, 1 << 20).unwrap();
+    (dir, store, serde_json::from_slice(&bytes).unwrap())
+}
+
+/// Stores a forged manifest (hashed, so its id is right) under ref `bad`.
+fn forge(store: &Store, manifest: &Value) {
+    let obj = store
+        .put(ObjectKind::Manifest, &serde_json::to_vec(manifest).unwrap())
+        .unwrap();
+    store.set_ref("bad", &obj.id, RefExpect::Any).unwrap();
+}
+
+/// Every file under `root`, recursively.
+fn files_under(root: &std::path::Path) -> Vec<std::path::PathBuf> {
+    let mut out = Vec::new();
+    let mut stack = vec![root.to_path_buf()];
+    while let Some(dir) = stack.pop() {
+        for entry in std::fs::read_dir(&dir).unwrap() {
+            let path = entry.unwrap().path();
+            if path.is_dir() {
+                stack.push(path);
+            } else {
+                out.push(path);
+            }
+        }
+    }
+    out
+}
+
+#[test]
+fn export_never_writes_a_path_taken_from_the_manifest() {
+    let (dir, store, mut m) = good(Encoding::Raw);
+    m["provenance"]["builder"]["name"] = Value::from(IMPORT_BUILDER);
+    for file in [
+        "../../escaped_m50.txt",
+        "/tmp/porepatch-escaped_m50.txt",
+        "m50_4_4_0.txt/../../escaped",
+    ] {
+        options_with_segment(&mut m, file);
+        forge(&store, &m);
+        let ds = Dataset::open(&store, "bad").unwrap();
+        let out = dir.path().join("out").join("x").join("y");
+        let err = export_ubc(&ds, &out, &ExportOptions::default(), &NoProgress).unwrap_err();
+        let text = err.to_string();
+        assert!(
+            matches!(err, Error::InvalidInput { .. })
+                && text.contains("m50_segments")
+                && text.contains(file),
+            "{file}: {text}"
+        );
+        let escaped: Vec<_> = files_under(dir.path())
+            .into_iter()
+            .filter(|p| p.to_string_lossy().contains("escaped"))
+            .collect();
+        assert!(escaped.is_empty(), "{file}: wrote {escaped:?}");
+        assert!(!std::path::Path::new("/tmp/porepatch-escaped_m50.txt").exists());
+    }
+    // A well-formed recorded name of the right size is written under that name (rebuilt from
+    // its numbers), inside the output directory.
+    options_with_segment(&mut m, "m50_4_7_1.txt");
+    forge(&store, &m);
+    let ds = Dataset::open(&store, "bad").unwrap();
+    let out = dir.path().join("ok").join("liberty");
+    let report = export_ubc(&ds, &out, &ExportOptions::default(), &NoProgress).unwrap();
+    assert_eq!(report.m50[0].file, "m50_4_7_1.txt");
+    assert!(out.join("m50_4_7_1.txt").is_file());
+}
+
+fn options_with_segment(m: &mut Value, file: &str) {
+    m["provenance"]["builder"]["options"] = json!({
+        "m50_sizes": [4],
+        "m50_segments": [{"file": file, "size": 4, "start": 0, "end": 4}],
+    });
+}
+
+#[test]
+fn forged_m50_sizes_are_refused_before_they_size_anything() {
+    let (dir, store, mut m) = good(Encoding::Raw);
+    m["provenance"]["builder"]["name"] = Value::from(IMPORT_BUILDER);
+    for size in [1u64 << 60, u64::MAX, 41] {
+        m["provenance"]["builder"]["options"] = json!({ "m50_sizes": [size] });
+        forge(&store, &m);
+        let ds = Dataset::open(&store, "bad").unwrap();
+        let out = dir.path().join(format!("out{size}"));
+        match export_ubc(&ds, &out, &ExportOptions::default(), &NoProgress) {
+            Err(Error::LimitExceeded { what, value, limit }) => {
+                assert!(what.contains("m50_sizes"), "{what}");
+                assert_eq!((value, limit), (size, 40));
+            }
+            other => panic!("size {size}: {other:?}"),
+        }
+    }
+}
+
+/// A change to a manifest's JSON.
+type Edit = Box<dyn Fn(&mut Value)>;
+
+#[test]
+fn wrapping_label_and_row_sums_are_invalid_not_a_panic() {
+    let (_dir, store, good) = good(Encoding::Raw);
+    let cases: Vec<(&str, Edit)> = vec![
+        (
+            "shards[0].labels",
+            Box::new(|m: &mut Value| m["shards"][0]["labels"] = Value::from(u64::MAX)),
+        ),
+        (
+            "shards[0].labels",
+            Box::new(|m: &mut Value| {
+                // first_label + labels of shard 0 would wrap to shard 1's first label.
+                m["shards"][0]["labels"] = Value::from(u64::MAX - 1);
+                m["shards"][1]["first_label"] = Value::from(u64::MAX - 1);
+            }),
+        ),
+        (
+            "shards[0].rows",
+            Box::new(|m: &mut Value| m["shards"][0]["rows"] = Value::from(1u64 << 40)),
+        ),
+        (
+            "patches_train + patches_test + patches_holdout",
+            Box::new(|m: &mut Value| {
+                let total = m["stats"]["patches_total"].as_u64().unwrap();
+                m["stats"]["patches_train"] = Value::from(u64::MAX);
+                m["stats"]["patches_test"] = Value::from(total + 1);
+                m["stats"]["patches_holdout"] = Value::from(0);
+            }),
+        ),
+        (
+            "subjects",
+            Box::new(|m: &mut Value| {
+                m["stats"]["subjects_ok"] = Value::from(u64::MAX);
+                m["stats"]["subjects_failed"] = Value::from(6);
+            }),
+        ),
+        (
+            "tables.pairs.rows",
+            Box::new(|m: &mut Value| m["tables"]["pairs"]["rows"] = Value::from(1u64 << 33)),
+        ),
+        (
+            "raw_size",
+            Box::new(|m: &mut Value| m["shards"][0]["raw_size"] = Value::from(100)),
+        ),
+    ];
+    for (needle, edit) in cases {
+        let mut m = good.clone();
+        edit(&mut m);
+        forge(&store, &m);
+        match Dataset::open(&store, "bad") {
+            Err(Error::InvalidManifest { reason, .. }) => {
+                assert!(reason.contains(needle), "{needle}: {reason}")
+            }
+            other => panic!("{needle}: expected InvalidManifest, got {other:?}"),
+        }
+    }
+}
+
+#[test]
+fn declared_table_sizes_are_checked_before_allocating() {
+    for encoding in [Encoding::Raw, Encoding::Zstd] {
+        let (_dir, store, good) = good(encoding);
+        let real = good["tables"]["points"]["raw_size"].as_u64().unwrap();
+        for declared in [1u64 << 62, real + 1] {
+            let mut m = good.clone();
+            m["tables"]["points"]["raw_size"] = Value::from(declared);
+            forge(&store, &m);
+            let err = Dataset::open(&store, "bad").unwrap_err();
+            let id = good["tables"]["points"]["id"].as_str().unwrap();
+            let text = err.to_string();
+            assert!(text.contains(id), "{encoding:?} {declared}: {text}");
+            match (&err, declared) {
+                (Error::LimitExceeded { value, .. }, d) if d == 1 << 62 => {
+                    assert_eq!(*value, d)
+                }
+                (Error::SizeMismatch { expected, .. }, d) if d == real + 1 => {
+                    assert_eq!(*expected, d)
+                }
+                // A zstd store finds out by decoding at most `declared` bytes.
+                (Error::BadCompression { .. }, d)
+                    if encoding == Encoding::Zstd && d == real + 1 => {}
+                other => panic!("{encoding:?} {declared}: {other:?}"),
+            }
+        }
+    }
+}
+
+#[test]
+fn a_1_1_member_under_format_1_is_invalid() {
+    let (_dir, store, good) = good(Encoding::Raw);
+    let mut m = good.clone();
+    m["tables"]["pairs_hard"] = m["tables"]["pairs"].clone();
+    m["tables"]["pairs_hard"]["kind"] = Value::from("table:pairs_hard");
+    forge(&store, &m);
+    match Dataset::open(&store, "bad") {
+        Err(Error::InvalidManifest { reason, .. }) => {
+            assert!(
+                reason.contains("pairs_hard") && reason.contains("1.1"),
+                "{reason}"
+            )
+        }
+        other => panic!("{other:?}"),
+    }
+    m["format"] = Value::from("porepatch/1.1");
+    forge(&store, &m);
+    Dataset::open(&store, "bad").expect("the same member under 1.1 is fine");
+    for format in [
+        "porepatch/1.x",
+        "porepatch/1.",
+        "porepatch/+1",
+        "porepatch/1.1.1",
+    ] {
+        m["format"] = Value::from(format);
+        forge(&store, &m);
+        match Dataset::open(&store, "bad") {
+            Err(Error::InvalidManifest { reason, .. }) => assert!(reason.contains("format")),
+            other => panic!("{format}: {other:?}"),
+        }
+    }
+}
+
+#[test]
+fn decode_shard_refuses_label_ranges_past_u32() {
+    let (_dir, store, good) = good(Encoding::Raw);
+    let shard = &good["shards"][0];
+    let id = porepatch::ObjectId::parse(shard["id"].as_str().unwrap()).unwrap();
+    let bytes = std::fs::read(store.object_path(&id)).unwrap();
+    let rows = shard["rows"].as_u64().unwrap();
+    for (first, labels) in [(u64::MAX, 2), (u64::from(u32::MAX), 2), (1, u64::MAX)] {
+        let buffer = arrow_buffer::Buffer::from_vec(bytes.clone());
+        match porepatch::format::shard::decode_shard("s", buffer, rows, first, labels) {
+            Err(Error::InvalidShard { reason, .. }) => {
+                assert!(reason.contains("label"), "{reason}")
+            }
+            other => panic!("({first}, {labels}): {other:?}"),
+        }
+    }
+}
+
+#[test]
+fn refs_and_store_config_are_read_bounded_and_exactly() {
+    let (_dir, store, _) = good(Encoding::Raw);
+    let ref_path = store.root().join("refs").join("main");
+    let id = std::fs::read_to_string(&ref_path).unwrap();
+    for (bytes, what) in [
+        (id.trim_end().as_bytes().to_vec(), "no newline"),
+        (format!("{id}\n").into_bytes(), "two newlines"),
+        (vec![b'a'; 10 << 20], "10 MiB"),
+        (id.to_uppercase().into_bytes(), "upper case"),
+    ] {
+        std::fs::write(&ref_path, &bytes).unwrap();
+        match store.read_ref("main") {
+            Err(Error::InvalidStore { path, reason }) => {
+                assert_eq!(path, ref_path, "{what}");
+                assert!(
+                    reason.contains("SPEC.md §2.5") && reason.len() < 400,
+                    "{what}: {reason}"
+                );
+            }
+            other => panic!("{what}: {other:?}"),
+        }
+    }
+    std::fs::write(&ref_path, &id).unwrap();
+    assert!(store.read_ref("main").unwrap().is_some());
+    let config = store.root().join("porepatch-store.json");
+    for text in [
+        "{\"encoding\":\"raw\",\"format\":\"porepatch-store/1\",\"extra\":1}\n",
+        "{\"encoding\":\"raw\",\"format\":\"porepatch-store/1\"}",
+        "{ \"encoding\": \"raw\", \"format\": \"porepatch-store/1\" }\n",
+    ] {
+        std::fs::write(&config, text).unwrap();
+        match Store::open(store.root()) {
+            Err(Error::InvalidStore { reason, .. }) => {
+                assert!(reason.contains("SPEC.md §2.2"), "{text}: {reason}")
+            }
+            other => panic!("{text}: {other:?}"),
+        }
+    }
+    std::fs::write(&config, vec![b' '; 1 << 20]).unwrap();
+    assert!(matches!(
+        Store::open(store.root()),
+        Err(Error::InvalidStore { .. })
+    ));
+}
+
+#[test]
+fn table_kinds_in_errors_name_the_table() {
+    // The pairs table is validated against the dataset on read: a forged table id that points
+    // at another (valid) table of the wrong kind is an InvalidTable naming the kind.
+    let (_dir, store, good) = good(Encoding::Raw);
+    let mut m = good.clone();
+    m["tables"]["pairs"]["id"] = m["tables"]["subjects"]["id"].clone();
+    m["tables"]["pairs"]["raw_size"] = m["tables"]["subjects"]["raw_size"].clone();
+    m["tables"]["pairs"]["rows"] = m["tables"]["subjects"]["rows"].clone();
+    forge(&store, &m);
+    let ds = Dataset::open(&store, "bad").unwrap();
+    match ds.pairs() {
+        Err(Error::InvalidTable { kind, .. }) => {
+            assert_eq!(kind, ObjectKind::Table(TableKind::Pairs).as_str())
+        }
+        other => panic!("{other:?}"),
+    }
+}

@@ -1,0 +1,90 @@
+//! The exit-code table of the README, one case per row: 0 ok, 1 check failed, 2 bad input or
+//! data, 3 I/O error, 4 conflict or busy store. A hostile store is an error exit (2) naming the
+//! object, never an abort (134) or a panic (101).
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+use porepatch::format::ObjectKind;
+use porepatch::{RefExpect, Store};
+use serde_json::Value;
+
+fn porepatch(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_porepatch"))
+        .args(args)
+        .env("SOURCE_DATE_EPOCH", "1700000000")
+        .output()
+        .expect("spawn porepatch")
+}
+
+/// Runs a command, checks its exit code and returns its stderr.
+fn exits(code: i32, args: &[&str]) -> String {
+    let o = porepatch(args);
+    let err = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert_eq!(
+        o.status.code(),
+        Some(code),
+        "porepatch {args:?}\nstdout:\n{}\nstderr:\n{err}",
+        String::from_utf8_lossy(&o.stdout)
+    );
+    err
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().expect("temp paths are UTF-8")
+}
+
+/// A small procedural demo store at `dir/store`, ref `demo`.
+fn demo(dir: &Path) -> std::path::PathBuf {
+    let store = dir.join("store");
+    let args = ["demo", "--procedural", "--out", s(&store), "--subjects", "4"];
+    exits(0, &[&args[..], &["--labels", "20", "--views", "3"]].concat());
+    store
+}
+
+#[test]
+fn a_forged_table_size_exits_2_naming_the_object() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = demo(dir.path());
+    let store = Store::open(&path).unwrap();
+    let id = store.resolve("demo").unwrap();
+    let bytes = store.get(&id, ObjectKind::Manifest, None, 1 << 20).unwrap();
+    let mut m: Value = serde_json::from_slice(&bytes).unwrap();
+    m["tables"]["points"]["raw_size"] = Value::from(1u64 << 62);
+    let forged = store
+        .put(ObjectKind::Manifest, &serde_json::to_vec(&m).unwrap())
+        .unwrap();
+    store.set_ref("forged", &forged.id, RefExpect::Any).unwrap();
+    let err = exits(2, &["eval", s(&path), "forged", "--descriptor", "raw"]);
+    let table = m["tables"]["points"]["id"].as_str().unwrap();
+    assert!(err.contains(table) && err.contains("raw_size"), "{err}");
+    exits(2, &["info", s(&path), "no-such-ref"]);
+}
+
+#[test]
+fn verify_exits_1_on_problems_and_on_an_unusable_config() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = demo(dir.path());
+    exits(0, &["verify", s(&path)]);
+    std::fs::write(path.join("porepatch-store.json"), "{\"format\":\"x\"}\n").unwrap();
+    exits(1, &["verify", s(&path)]);
+    // Not a store at all: bad input.
+    exits(2, &["verify", s(dir.path())]);
+}
+
+#[test]
+fn io_errors_exit_3_and_a_busy_store_exits_4() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("a-file");
+    std::fs::write(&file, b"not a directory").unwrap();
+    let err = exits(3, &["demo", "--procedural", "--out", s(&file.join("store"))]);
+    assert!(err.contains("I/O error"), "{err}");
+    let path = demo(dir.path());
+    // A writer (any process holding the store lock shared) makes gc refuse: retry later.
+    let lock = std::fs::File::open(path.join("lock")).unwrap();
+    lock.lock_shared().unwrap();
+    let err = exits(4, &["gc", s(&path)]);
+    assert!(err.contains("busy"), "{err}");
+    drop(lock);
+    exits(0, &["gc", s(&path)]);
+}
