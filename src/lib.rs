@@ -20,10 +20,10 @@
 //! let store = Store::open("demo-store")?;
 //! let ds = Dataset::open(&store, "demo")?;
 //! let label = ds.label_of(0)?;
-//! let views = ds.patches_of(label)?;          // all patches of one 3D point
+//! let views: Vec<u32> = ds.patches_of(label)?.collect(); // one contiguous index range
 //! let first: &[u8; 4096] = ds.patch(views[0] as usize)?; // zero-copy from the mmap
 //! let mut batch = vec![0f32; views.len() * 32 * 32];
-//! ds.gather_f32(views, 32, Normalize::PerPatch, &mut batch)?;
+//! ds.gather_f32(&views, 32, Normalize::PerPatch, &mut batch)?;
 //! # let _ = first;
 //! # Ok::<(), porepatch::Error>(())
 //! ```
@@ -51,7 +51,7 @@ pub mod writer;
 
 pub use error::{Error, Result};
 pub use format::{Manifest, ObjectId, VersionId};
-pub use load::{Dataset, Normalize, OpenOptions, View};
+pub use load::{Dataset, Normalize, OpenOptions, Residency, View};
 pub use progress::{NoProgress, Progress};
 pub use store::{Encoding, RefExpect, Store};
 pub use writer::{CommitOptions, PairSource, SubjectInput, VersionWriter};

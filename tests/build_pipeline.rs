@@ -124,7 +124,7 @@ fn synthetic_subjects_build_into_a_correct_version() {
         assert!(point.anchor_dist_px <= 5.0 + 1e-4);
         let patches = ds.patches_of(label as u32).unwrap();
         let mut images: Vec<u32> = Vec::new();
-        for &p in patches {
+        for p in patches {
             let meta = ds.meta(p as usize).unwrap();
             assert_eq!(meta.point_id, point.point_id);
             let cam = cameras

@@ -124,7 +124,11 @@ fn no_panic<T>(what: &str, f: impl FnOnce() -> T) -> T {
 /// Opens the dataset and reads the table of `kind` (or, for a shard, a patch of it).
 fn load(fx: &Fixture, kind: &str, verify_shards: bool) -> porepatch::Result<()> {
     no_panic(kind, || {
-        let ds = Dataset::open_with(&fx.store, "main", OpenOptions { verify_shards })?;
+        let ds = Dataset::open_with(
+            &fx.store,
+            "main",
+            OpenOptions::default().verify_shards(verify_shards),
+        )?;
         match kind {
             "table:cameras" => ds.cameras().map(drop),
             "table:pairs" => ds.pairs().map(drop),
@@ -211,9 +215,7 @@ fn flipped_shard_pixel_is_found_with_verify_shards() {
     let ds = Dataset::open_with(
         &fx.store,
         "main",
-        OpenOptions {
-            verify_shards: true,
-        },
+        OpenOptions::default().verify_shards(true),
     )
     .unwrap();
     for i in rows.clone() {
@@ -545,9 +547,7 @@ fn damaged_zstd_cache_is_caught() {
     let ds = Dataset::open_with(
         &fx.store,
         "main",
-        OpenOptions {
-            verify_shards: true,
-        },
+        OpenOptions::default().verify_shards(true),
     )
     .unwrap();
     assert_eq!(&ds.patch(rows.start).unwrap()[..], e.patch(rows.start));

@@ -102,7 +102,7 @@ proptest! {
         for l in 0..ds.num_labels() as u32 {
             let p = ds.patches_of(l).unwrap();
             prop_assert!(!p.is_empty(), "label {} has no patch", l);
-            for (k, &i) in p.iter().enumerate() {
+            for (k, i) in p.clone().enumerate() {
                 prop_assert_eq!(i, next + k as u32);
             }
             next += p.len() as u32;

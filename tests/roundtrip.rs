@@ -35,7 +35,7 @@ fn assert_matches(ds: &Dataset, e: &Expected) {
     let by_label = e.label_patches();
     let mut next = 0u32;
     for (l, want) in by_label.iter().enumerate() {
-        let got = ds.patches_of(l as u32).unwrap();
+        let got: Vec<u32> = ds.patches_of(l as u32).unwrap().collect();
         assert_eq!(got, &want[..], "patches_of({l})");
         for (k, &p) in got.iter().enumerate() {
             assert_eq!(p, next + k as u32, "patches_of({l}) is contiguous");
@@ -507,9 +507,7 @@ fn zstd_store_gives_identical_ids_and_data() {
     let again = Dataset::open_with(
         &zst,
         "main",
-        porepatch::OpenOptions {
-            verify_shards: true,
-        },
+        porepatch::OpenOptions::default().verify_shards(true),
     )
     .unwrap();
     assert_matches(&again, &e);
@@ -566,7 +564,7 @@ fn small_shard_cap_splits_subjects_at_label_boundaries() {
         for l in labels.clone() {
             let p = ds.patches_of(l as u32).unwrap();
             assert!(
-                u64::from(p[0]) >= start && u64::from(*p.last().unwrap()) < start + s.rows,
+                u64::from(p.start) >= start && u64::from(p.end) <= start + s.rows,
                 "label {l} split"
             );
             rows += p.len() as u64;

@@ -448,8 +448,7 @@ fn eligible(ds: &Dataset, k: usize) -> Vec<(u32, Vec<u32>, Vec<u32>)> {
             let mut list: Vec<(u32, u32)> = ds
                 .patches_of(l)
                 .unwrap()
-                .iter()
-                .map(|&p| (ds.meta(p as usize).unwrap().image_id, p))
+                .map(|p| (ds.meta(p as usize).unwrap().image_id, p))
                 .collect();
             list.sort();
             let ims: Vec<u32> = list.iter().map(|x| x.0).collect();

@@ -179,7 +179,7 @@ fn real_points_table_and_negative_patches() {
         "random choice covers many patches: {}",
         seen.len()
     );
-    let first = ds.patches_of(label).unwrap()[0];
+    let first = ds.patches_of(label).unwrap().start;
     let n = geo
         .negative_for_patch(&ds, first, 1.5e-3, &mut rng)
         .unwrap();

@@ -41,7 +41,7 @@ const MAX_SCALES_PER_OCTAVE: usize = 32;
 const MAX_OCTAVES: usize = 16;
 
 /// Parameters of [`detect_dog`].
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct DogOptions {
     /// Scale (Gaussian σ, in input pixels) of the finest detection level. Blobs of σ from about
     /// `sigma0` to `sigma0 · 2^octaves` are found. The default 0.8 sits just below the finest

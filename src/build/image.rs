@@ -179,8 +179,14 @@ impl GrayImage {
     pub fn load(path: &Path) -> Result<GrayImage> {
         let mut magic = [0u8; 3];
         let mut file = File::open(path).map_err(|e| Error::io(path, e))?;
-        std::io::Read::read_exact(&mut file, &mut magic)
-            .map_err(|_| Error::parse(path, "header", "shorter than any image header"))?;
+        std::io::Read::read_exact(&mut file, &mut magic).map_err(|e| {
+            if e.kind() == std::io::ErrorKind::UnexpectedEof {
+                Error::parse(path, "header", "shorter than any image header")
+            } else {
+                // A read that failed is not a malformed image (the build decides what it is).
+                Error::io(path, e)
+            }
+        })?;
         if magic == [0xFF, 0xD8, 0xFF] {
             Self::load_jpeg(path)
         } else {
@@ -192,8 +198,10 @@ impl GrayImage {
     pub fn load_jpeg(path: &Path) -> Result<GrayImage> {
         let file = File::open(path).map_err(|e| Error::io(path, e))?;
         let mut decoder = jpeg_decoder::Decoder::new(BufReader::new(file));
-        let bad =
-            |stage: &str, e: jpeg_decoder::Error| Error::parse(path, format!("JPEG {stage}"), e);
+        let bad = |stage: &str, e: jpeg_decoder::Error| match e {
+            jpeg_decoder::Error::Io(io) => Error::io(path, io),
+            other => Error::parse(path, format!("JPEG {stage}"), other),
+        };
         decoder.read_info().map_err(|e| bad("header", e))?;
         let info = decoder
             .info()

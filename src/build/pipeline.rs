@@ -19,7 +19,7 @@ use crate::format::{CameraRow, PATCH_BYTES};
 use crate::writer::{PatchInput, PointInput, SubjectInput};
 
 /// Options of the per-subject pipeline; every threshold has the paper's default.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
 pub struct PipelineOptions {
     /// Keep dense points whose frontal projection is within this many pixels of a keypoint (5).
     pub anchor_threshold_px: f64,
@@ -104,8 +104,9 @@ pub enum SubjectOutcome {
 }
 
 /// Runs the pipeline on one subject. Input problems (missing or malformed files, too few
-/// points) become a failed subject with the reason; only I/O errors outside the workspace
-/// and invalid options are errors.
+/// points) become a failed subject with the reason; other I/O errors (a read that failed, not
+/// a file that is wrong) and invalid options are errors, so the build stops and nothing about
+/// the subject is recorded or cached.
 pub fn build_subject(
     spec: &SubjectSpec,
     options: &PipelineOptions,
@@ -126,14 +127,28 @@ enum Failure {
 impl From<Error> for Failure {
     fn from(e: Error) -> Self {
         match e {
-            // Anything wrong with the subject's own files makes the subject fail, with the
-            // error (file, record, rule) as the reason.
-            Error::Io { .. } | Error::Parse { .. } | Error::InvalidInput { .. } => {
+            // A defect of the subject's own files (missing, truncated, malformed) makes the
+            // subject fail, with the error (file, record, rule) as the reason.
+            Error::Parse { .. } | Error::InvalidInput { .. } => Failure::Subject(e.to_string()),
+            Error::Io { ref source, .. } if is_input_defect(source) => {
                 Failure::Subject(e.to_string())
             }
+            // Any other I/O error (EIO, a full disk, permissions, an interrupted network file
+            // system) says nothing about the subject: it fails the build and is never recorded
+            // or cached as a failed subject, so a re-run retries it.
             other => Failure::Fatal(other),
         }
     }
+}
+
+/// I/O errors that mean the input file itself is missing or malformed, not that reading it
+/// failed for a passing reason.
+pub(crate) fn is_input_defect(e: &std::io::Error) -> bool {
+    use std::io::ErrorKind::*;
+    matches!(
+        e.kind(),
+        NotFound | InvalidData | UnexpectedEof | IsADirectory | NotADirectory
+    )
 }
 
 fn fail<T>(reason: impl Into<String>) -> std::result::Result<T, Failure> {

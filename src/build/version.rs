@@ -13,7 +13,7 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
-use super::pipeline::{build_subject, locate, PipelineOptions, SubjectOutcome};
+use super::pipeline::{build_subject, is_input_defect, locate, PipelineOptions, SubjectOutcome};
 use super::subjects::SubjectSpec;
 use super::timing::{Stage, Timings};
 use crate::error::{Error, Result};
@@ -180,6 +180,16 @@ pub fn build_version(
     Ok(report)
 }
 
+/// An option as JSON, through serde's text form: an `f32` is recorded as the number its
+/// shortest decimal names (`0.01`), not as the `f64` widening of its bits (`0.00999999977…`).
+fn json_value(value: &impl Serialize) -> serde_json::Value {
+    serde_json::to_string(value)
+        .ok()
+        .and_then(|text| serde_json::from_str(&text).ok())
+        // Invariant: the option types here are plain structs of numbers, which serialize.
+        .expect("build options serialize to JSON")
+}
+
 fn provenance(options: &BuildOptions, subjects_with_keypoint_files: usize) -> Provenance {
     let p = &options.pipeline;
     let d = &p.dog;
@@ -187,11 +197,8 @@ fn provenance(options: &BuildOptions, subjects_with_keypoint_files: usize) -> Pr
     opts.insert("anchor_threshold_px".into(), p.anchor_threshold_px.into());
     opts.insert("min_views".into(), p.min_views.into());
     opts.insert("min_dense_points".into(), p.min_dense_points.into());
-    opts.insert(
-        "depth_tolerance".into(),
-        f64::from(p.depth_tolerance).into(),
-    );
-    opts.insert("dog".into(), format!("{d:?}").into());
+    opts.insert("depth_tolerance".into(), json_value(&p.depth_tolerance));
+    opts.insert("dog".into(), json_value(d));
     opts.insert("pairs".into(), options.pairs.into());
     opts.insert("pair_seed".into(), options.pair_seed.into());
     opts.insert("shard_bytes".into(), options.shard_bytes.into());
@@ -222,14 +229,14 @@ fn provenance(options: &BuildOptions, subjects_with_keypoint_files: usize) -> Pr
 /// The cache key of a subject: builder version, options, list entry and input file hashes.
 fn cache_key(spec: &SubjectSpec, options: &PipelineOptions) -> Result<String> {
     let mut h = blake3::Hasher::new();
-    h.update(concat!("porepatch-build-cache/1 ", env!("CARGO_PKG_VERSION"), "\n").as_bytes());
-    h.update(
-        format!(
-            "{options:?}\n{:?} {:?} {:?}\n",
-            spec.id, spec.frontal, spec.split
-        )
-        .as_bytes(),
-    );
+    h.update(concat!("porepatch-build-cache/2 ", env!("CARGO_PKG_VERSION"), "\n").as_bytes());
+    let entry = serde_json::json!({
+        "options": json_value(options),
+        "id": spec.id,
+        "frontal": spec.frontal,
+        "split": spec.split,
+    });
+    h.update(entry.to_string().as_bytes());
     let mut files: Vec<PathBuf> = Vec::new();
     if let Some(k) = &spec.keypoints {
         files.push(k.clone());
@@ -245,14 +252,24 @@ fn cache_key(spec: &SubjectSpec, options: &PipelineOptions) -> Result<String> {
     }
     for f in files {
         h.update(f.to_string_lossy().as_bytes());
-        match crate::store::hash_file(&f) {
-            Ok(id) => h.update(id.as_bytes()),
-            // A missing or unreadable input is part of the key too: the subject fails the
-            // same way again until the file appears.
-            Err(_) => h.update(b"<unreadable>"),
+        match hash_input_file(&f) {
+            Ok(hash) => h.update(&hash),
+            // A missing or malformed input is part of the key too: the subject fails the same
+            // way again until the file is fixed, and a fixed file gives a new key.
+            Err(e) if is_input_defect(&e) => h.update(b"<missing>"),
+            // A read that failed for another reason must not produce a key at all.
+            Err(e) => return Err(Error::io(&f, e)),
         };
     }
     Ok(h.finalize().to_hex().to_string())
+}
+
+/// BLAKE3 of a workspace file by plain reads: the user's files may still be changing, and a
+/// memory map of a file that shrinks under it would be a SIGBUS, not an error.
+fn hash_input_file(path: &Path) -> std::io::Result<[u8; 32]> {
+    let mut hasher = blake3::Hasher::new();
+    hasher.update_reader(fs::File::open(path)?)?;
+    Ok(*hasher.finalize().as_bytes())
 }
 
 fn list_files(dir: &Path) -> Vec<PathBuf> {

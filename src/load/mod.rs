@@ -25,12 +25,51 @@ use crate::format::{
 };
 use crate::store::Store;
 
-/// How to open a dataset.
+/// How to open a dataset: `OpenOptions::default().verify_shards(true).residency(…)`.
 #[derive(Clone, Copy, Debug, Default)]
+#[non_exhaustive]
 pub struct OpenOptions {
-    /// Hash every shard in full when it is first mapped (default: size, footer and row checks
+    /// Hash every shard in full when it is first used (default: size, footer and row checks
     /// only; `porepatch verify` re-hashes the whole store).
     pub verify_shards: bool,
+    /// Where shard bytes live while the dataset is open.
+    pub residency: Residency,
+}
+
+impl OpenOptions {
+    /// Hash every shard in full on first use.
+    pub fn verify_shards(mut self, verify: bool) -> Self {
+        self.verify_shards = verify;
+        self
+    }
+
+    /// Memory-map shards (the default) or read them into memory.
+    pub fn residency(mut self, residency: Residency) -> Self {
+        self.residency = residency;
+        self
+    }
+}
+
+/// Where an open dataset keeps shard bytes.
+///
+/// A memory map is zero-copy and pages in only what is read, but it shares the file with the
+/// file system: if another program truncates or rewrites a mapped shard file, a read of the
+/// lost pages kills the process with `SIGBUS`, and a rewrite changes the bytes under a `&[u8]`
+/// that was checked when the shard was mapped. Objects are immutable under SPEC.md §2.4 (this
+/// crate never modifies an object file in place), so this only happens when something outside
+/// the format edits the store: a sync tool, a network file system, a user. Choose
+/// [`Residency::Memory`] (with [`OpenOptions::verify_shards`]) when that can happen: each shard
+/// is read once into memory on first use and checked there, so later changes to the file can
+/// no longer reach the data handed out.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+#[non_exhaustive]
+pub enum Residency {
+    /// Memory-map each shard file (zero-copy; see the type's docs for the contract).
+    #[default]
+    Mmap,
+    /// Read each shard into memory on first use (costs its size in RAM; immune to changes of
+    /// the file afterwards, and with `verify_shards` the hash is checked on the bytes served).
+    Memory,
 }
 
 /// One open version. `Send + Sync`: loader threads share one `Dataset`.
@@ -43,9 +82,10 @@ pub struct Dataset {
     shard_starts: Vec<u64>,
     /// Lazily mapped shards.
     shards: Vec<OnceLock<ShardColumns>>,
-    /// CSR: label `l` owns `order[label_offsets[l] .. label_offsets[l + 1]]`.
+    /// CSR: label `l` owns the patches `label_offsets[l] .. label_offsets[l + 1]`.
     label_offsets: Vec<u32>,
-    order: Vec<u32>,
+    /// Number of patches.
+    len: usize,
     /// Patch range of each subject (in `subjects` order; empty for failed subjects).
     subject_patches: Vec<Range<u32>>,
     options: OpenOptions,
@@ -171,7 +211,7 @@ impl Dataset {
         let shards = (0..manifest.shards.len())
             .map(|_| OnceLock::new())
             .collect();
-        let order = (0..total as u32).collect();
+
         Ok(Dataset {
             store: store.clone(),
             id,
@@ -180,7 +220,7 @@ impl Dataset {
             shard_starts,
             shards,
             label_offsets,
-            order,
+            len: total as usize,
             subject_patches,
             options,
         })
@@ -203,12 +243,12 @@ impl Dataset {
 
     /// Number of patches.
     pub fn len(&self) -> usize {
-        self.order.len()
+        self.len
     }
 
     /// True when the version has no patches.
     pub fn is_empty(&self) -> bool {
-        self.order.is_empty()
+        self.len == 0
     }
 
     /// Number of labels (3D points).
@@ -216,11 +256,10 @@ impl Dataset {
         self.label_offsets.len() - 1
     }
 
-    /// Heap bytes held by the index: 4 bytes per patch and per label (CSR), plus about 600 bytes
-    /// per shard and a range per subject — well under 20 bytes per patch at any realistic size.
+    /// Heap bytes held by the index: 4 bytes per label (CSR), about 600 bytes per shard and a
+    /// range per subject; nothing per patch.
     pub fn index_bytes(&self) -> usize {
-        self.order.capacity() * 4
-            + self.label_offsets.capacity() * 4
+        self.label_offsets.capacity() * 4
             + self.shard_starts.capacity() * 8
             + self.shards.capacity() * std::mem::size_of::<OnceLock<ShardColumns>>()
             + self.subject_patches.capacity() * std::mem::size_of::<Range<u32>>()
@@ -267,30 +306,28 @@ impl Dataset {
             kind: ObjectKind::Shard,
             raw_size: r.raw_size,
         };
-        let path = self.store.raw_file(&obj, self.options.verify_shards)?;
-        let file = File::open(&path).map_err(|e| Error::io(&path, e))?;
-        // SAFETY: objects are immutable once published (written to a temp file, then renamed),
-        // and this crate never writes to an object path again except to replace a damaged file
-        // by rename, which leaves this mapping's inode untouched. A third party truncating the
-        // file would be outside the format's contract (SPEC.md §2.4).
-        let mmap = unsafe { memmap2::Mmap::map(&file) }.map_err(|e| Error::io(&path, e))?;
-        if mmap.len() as u64 != r.raw_size {
-            return Err(Error::SizeMismatch {
-                id: r.id.to_hex(),
-                kind: "shard".into(),
-                expected: r.raw_size,
-                actual: mmap.len() as u64,
-            });
-        }
-        let len = mmap.len();
-        let ptr = NonNull::new(mmap.as_ptr() as *mut u8).ok_or_else(|| Error::InvalidShard {
-            id: r.id.to_hex(),
-            path: Some(path.clone()),
-            reason: "empty mapping".into(),
-        })?;
-        // SAFETY: `ptr` points at `len` readable bytes owned by `mmap`, which the Buffer keeps
-        // alive (Arc) for as long as any slice of it exists; the bytes are never written.
-        let buffer = unsafe { Buffer::from_custom_allocation(ptr, len, Arc::new(mmap)) };
+        let (buffer, path) = match self.options.residency {
+            Residency::Mmap => {
+                let path = self.store.raw_file(&obj, self.options.verify_shards)?;
+                (map_file(&path, r.raw_size, &r.id)?, path)
+            }
+            Residency::Memory => {
+                // Hash the bytes served, not the file: it may change after it is read.
+                let path = self.store.raw_file(&obj, false)?;
+                let buffer = read_file_aligned(&path, r.raw_size, &r.id)?;
+                if self.options.verify_shards {
+                    let actual = crate::format::ObjectId::of(buffer.as_slice());
+                    if actual != r.id {
+                        return Err(Error::HashMismatch {
+                            id: r.id.to_hex(),
+                            kind: "shard".into(),
+                            actual: actual.to_hex(),
+                        });
+                    }
+                }
+                (buffer, path)
+            }
+        };
         let columns = decode_shard(&r.id.to_hex(), buffer, r.rows, r.first_label, r.labels)
             .map_err(|e| match e {
                 Error::InvalidShard { id, reason, .. } => Error::InvalidShard {
@@ -336,8 +373,8 @@ impl Dataset {
         Ok((self.label_offsets.partition_point(|&o| o <= i) - 1) as u32)
     }
 
-    /// The patches of `label`, contiguous, in (image_id) order.
-    pub fn patches_of(&self, label: u32) -> Result<&[u32]> {
+    /// The patches of `label`: one contiguous index range (SPEC.md §1), in image id order.
+    pub fn patches_of(&self, label: u32) -> Result<Range<u32>> {
         let l = label as usize;
         if l >= self.num_labels() {
             return Err(Error::IndexOutOfRange {
@@ -345,7 +382,7 @@ impl Dataset {
                 len: self.num_labels() as u64,
             });
         }
-        Ok(&self.order[self.label_offsets[l] as usize..self.label_offsets[l + 1] as usize])
+        Ok(self.label_offsets[l]..self.label_offsets[l + 1])
     }
 
     /// The pixel bytes of shard `s` in row order (for sequential scans).
@@ -466,6 +503,60 @@ impl Dataset {
         }
         Ok(pairs)
     }
+}
+
+/// Memory-maps a shard file of `raw_size` bytes as an Arrow buffer.
+fn map_file(path: &std::path::Path, raw_size: u64, id: &VersionId) -> Result<Buffer> {
+    let file = File::open(path).map_err(|e| Error::io(path, e))?;
+    // SAFETY: objects are immutable once published (written to a temp file, then renamed),
+    // and this crate never writes to an object path again except to replace a damaged file by
+    // rename, which leaves this mapping's inode untouched. A third party truncating or
+    // rewriting the file breaks the contract documented on `Residency` (SPEC.md §6), which
+    // offers `Residency::Memory` for stores that others may modify.
+    let mmap = unsafe { memmap2::Mmap::map(&file) }.map_err(|e| Error::io(path, e))?;
+    if mmap.len() as u64 != raw_size {
+        return Err(Error::SizeMismatch {
+            id: id.to_hex(),
+            kind: "shard".into(),
+            expected: raw_size,
+            actual: mmap.len() as u64,
+        });
+    }
+    let len = mmap.len();
+    let ptr = NonNull::new(mmap.as_ptr() as *mut u8).ok_or_else(|| Error::InvalidShard {
+        id: id.to_hex(),
+        path: Some(path.to_path_buf()),
+        reason: "empty mapping".into(),
+    })?;
+    // SAFETY: `ptr` points at `len` readable bytes owned by `mmap`, which the Buffer keeps
+    // alive (Arc) for as long as any slice of it exists; the bytes are never written.
+    Ok(unsafe { Buffer::from_custom_allocation(ptr, len, Arc::new(mmap)) })
+}
+
+/// Reads a shard file of `raw_size` bytes into a 64-byte aligned buffer (the alignment the
+/// format gives every column in a map).
+fn read_file_aligned(path: &std::path::Path, raw_size: u64, id: &VersionId) -> Result<Buffer> {
+    use std::io::Read;
+    let len = usize::try_from(raw_size).map_err(|_| Error::LimitExceeded {
+        what: format!("shard {id} raw_size"),
+        value: raw_size,
+        limit: usize::MAX as u64,
+    })?;
+    let mut file = File::open(path).map_err(|e| Error::io(path, e))?;
+    // MutableBuffer allocates 64-byte aligned; the size was checked against the file.
+    let mut buffer = arrow_buffer::MutableBuffer::from_len_zeroed(len);
+    file.read_exact(buffer.as_slice_mut())
+        .map_err(|e| Error::io(path, e))?;
+    let mut probe = [0u8; 1];
+    if file.read(&mut probe).map_err(|e| Error::io(path, e))? != 0 {
+        return Err(Error::SizeMismatch {
+            id: id.to_hex(),
+            kind: "shard".into(),
+            expected: raw_size,
+            actual: raw_size + 1,
+        });
+    }
+    Ok(buffer.into())
 }
 
 /// Patch ranges per subject, checked against the subjects table.

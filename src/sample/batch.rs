@@ -170,8 +170,7 @@ impl PointBatchSampler {
             .map(|&label| {
                 let mut list = ds
                     .patches_of(label)?
-                    .iter()
-                    .map(|&p| Ok((ds.meta(p as usize)?.image_id, p)))
+                    .map(|p| Ok((ds.meta(p as usize)?.image_id, p)))
                     .collect::<Result<Vec<(u32, u32)>>>()?;
                 list.sort_unstable();
                 let distinct = 1 + list.windows(2).filter(|w| w[0].0 != w[1].0).count();

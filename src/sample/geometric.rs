@@ -164,7 +164,7 @@ impl GeometricNegatives {
         if patches.is_empty() {
             return Ok(None);
         }
-        Ok(Some(patches[rng.below(patches.len() as u64) as usize]))
+        Ok(Some(patches.start + rng.below(patches.len() as u64) as u32))
     }
 
     /// [`negative_patch`](Self::negative_patch) for the label of dataset patch `patch`.

@@ -29,7 +29,6 @@ use std::io::{BufWriter, Read, Write};
 use std::path::{Path, PathBuf};
 
 pub use gc::GcReport;
-pub(crate) use reach::hash_file;
 pub use refs::check_ref_name;
 pub use verify::{Problem, VerifyReport};
 

@@ -356,7 +356,11 @@ fn build_records_generator_weights_training_version_and_parents() {
     let mut stale = vec!["build", "--ref", "v2", "--expect", v1.as_str()];
     stale.extend_from_slice(&common);
     let out = porepatch(&stale);
-    assert_eq!(out.status.code(), Some(4), "a ref conflict exits 4 (README, Exit codes)");
+    assert_eq!(
+        out.status.code(),
+        Some(4),
+        "a ref conflict exits 4 (README, Exit codes)"
+    );
     assert!(
         stderr(&out).contains("changed concurrently"),
         "{}",

@@ -37,8 +37,18 @@ fn s(p: &Path) -> &str {
 /// A small procedural demo store at `dir/store`, ref `demo`.
 fn demo(dir: &Path) -> std::path::PathBuf {
     let store = dir.join("store");
-    let args = ["demo", "--procedural", "--out", s(&store), "--subjects", "4"];
-    exits(0, &[&args[..], &["--labels", "20", "--views", "3"]].concat());
+    let args = [
+        "demo",
+        "--procedural",
+        "--out",
+        s(&store),
+        "--subjects",
+        "4",
+    ];
+    exits(
+        0,
+        &[&args[..], &["--labels", "20", "--views", "3"]].concat(),
+    );
     store
 }
 
@@ -77,7 +87,10 @@ fn io_errors_exit_3_and_a_busy_store_exits_4() {
     let dir = tempfile::tempdir().unwrap();
     let file = dir.path().join("a-file");
     std::fs::write(&file, b"not a directory").unwrap();
-    let err = exits(3, &["demo", "--procedural", "--out", s(&file.join("store"))]);
+    let err = exits(
+        3,
+        &["demo", "--procedural", "--out", s(&file.join("store"))],
+    );
     assert!(err.contains("I/O error"), "{err}");
     let path = demo(dir.path());
     // A writer (any process holding the store lock shared) makes gc refuse: retry later.
