@@ -26,7 +26,7 @@ use criterion::{criterion_group, criterion_main, Criterion, SamplingMode, Throug
 use rayon::prelude::*;
 
 use porepatch::eval::{fpr_at_recall, Compat};
-use porepatch::writer::pairs::SplitMix64;
+use porepatch::rng::SplitMix64;
 
 fn pairs() -> (Vec<f32>, Vec<bool>) {
     let n: usize = std::env::var("POREPATCH_BENCH_PAIRS")

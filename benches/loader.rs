@@ -32,7 +32,7 @@ use criterion::{criterion_group, criterion_main, Criterion, SamplingMode, Throug
 use porepatch::format::{PATCH_BYTES, PATCH_SIZE};
 use porepatch::load::gather::{gather_f32_from, gather_from};
 use porepatch::procedural::{procedural_provenance, ProceduralSpec};
-use porepatch::writer::pairs::SplitMix64;
+use porepatch::rng::SplitMix64;
 use porepatch::writer::{PatchInput, PointInput};
 use porepatch::{
     CommitOptions, Dataset, Encoding, Error, NoProgress, Normalize, PairSource, RefExpect, Result,

@@ -26,11 +26,11 @@ use std::time::{Duration, Instant};
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 
 use porepatch::procedural::{write_procedural_version, ProceduralSpec};
+use porepatch::rng::SplitMix64;
 use porepatch::sample::{
     hardest_negatives_labeled, hardest_negatives_naive, HardestConfig, PointBatchSampler,
     SamplerConfig, SamplerMode,
 };
-use porepatch::writer::pairs::SplitMix64;
 use porepatch::{Dataset, Encoding, NoProgress, Normalize, Store};
 
 const B: usize = 1024;

@@ -26,9 +26,9 @@ use std::hint::black_box;
 use std::time::Duration;
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
+use porepatch::rng::SplitMix64;
 use porepatch::sample::{hardest_negatives, HardestConfig};
 use porepatch::tensor::hardest_negatives_tensor;
-use porepatch::writer::pairs::SplitMix64;
 use tch::{Device, Kind, Tensor};
 
 const B: usize = 1024;

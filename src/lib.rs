@@ -42,6 +42,7 @@ pub mod format;
 pub mod load;
 pub mod procedural;
 pub mod progress;
+pub mod rng;
 pub mod sample;
 pub mod store;
 pub mod synth;

@@ -13,8 +13,8 @@ use crate::error::Result;
 use crate::format::manifest::{Builder, Generator, Provenance, Source};
 use crate::format::{CameraRow, Split, VersionId, PATCH_BYTES, PATCH_SIZE};
 use crate::progress::Progress;
+use crate::rng::SplitMix64;
 use crate::store::{RefExpect, Store};
-use crate::writer::pairs::SplitMix64;
 use crate::writer::{
     CommitOptions, PairSource, PatchInput, PointInput, SubjectInput, VersionWriter,
 };

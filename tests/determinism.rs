@@ -7,7 +7,7 @@ use common::{hand_made, options, temp_store, tree, write_version, Input};
 use porepatch::format::manifest::created_now;
 use porepatch::format::PATCH_BYTES;
 use porepatch::procedural::{procedural_subject, ProceduralSpec};
-use porepatch::writer::pairs::SplitMix64;
+use porepatch::rng::SplitMix64;
 use porepatch::{CommitOptions, Dataset, Encoding, Error, PairSource, Store, VersionId};
 
 fn inputs() -> Vec<Input> {

@@ -246,7 +246,7 @@ proptest! {
 // ---------------------------------------------------------------- bootstrap
 
 fn sample(n: usize) -> (Vec<f32>, Vec<bool>) {
-    let mut rng = porepatch::writer::pairs::SplitMix64::new(7);
+    let mut rng = porepatch::rng::SplitMix64::new(7);
     (0..n)
         .map(|i| {
             let m = i % 2 == 0;
@@ -438,7 +438,7 @@ fn read_distances_detects_the_format() {
 #[test]
 fn large_tie_heavy_input_spanning_many_work_chunks() {
     // Well above the 65,536-pair work chunk, so chunk offsets of the stable order matter.
-    let mut rng = porepatch::writer::pairs::SplitMix64::new(11);
+    let mut rng = porepatch::rng::SplitMix64::new(11);
     let (d, m): (Vec<f32>, Vec<bool>) = (0..300_000)
         .map(|_| (rng.below(9) as f32 / 4.0, rng.below(3) == 0))
         .unzip();

@@ -23,7 +23,7 @@ fn procedural_store(subjects: usize) -> (tempfile::TempDir, Store) {
 
 /// Deterministic pseudo-random descriptors quantized to few values, so ties are common.
 fn descriptors(n: usize, dim: usize, levels: u32) -> Vec<f32> {
-    let mut rng = porepatch::writer::pairs::SplitMix64::new(11);
+    let mut rng = porepatch::rng::SplitMix64::new(11);
     (0..n * dim)
         .map(|_| rng.below(u64::from(levels)) as f32 / levels as f32)
         .collect()

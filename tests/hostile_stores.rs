@@ -315,3 +315,68 @@ fn table_kinds_in_errors_name_the_table() {
         other => panic!("{other:?}"),
     }
 }
+
+#[test]
+fn verify_rejects_forged_stats_and_row_counts_naming_the_rule() {
+    let cases: Vec<(&str, Edit)> = vec![
+        (
+            "stats.patches_train",
+            Box::new(|m: &mut Value| {
+                // The sum still matches the shards: only the subjects table can tell.
+                let train = m["stats"]["patches_train"].as_u64().unwrap();
+                let test = m["stats"]["patches_test"].as_u64().unwrap();
+                m["stats"]["patches_train"] = Value::from(train + 1);
+                m["stats"]["patches_test"] = Value::from(test - 1);
+            }),
+        ),
+        (
+            "pairs_hard",
+            Box::new(|m: &mut Value| {
+                m["tables"]["pairs_hard"] = m["tables"]["pairs"].clone();
+                m["tables"]["pairs_hard"]["kind"] = Value::from("table:pairs_hard");
+            }),
+        ),
+    ];
+    for (needle, edit) in cases {
+        let (_dir, store, mut m) = good(Encoding::Raw);
+        assert!(porepatch::load::verify_store(&store, &NoProgress)
+            .unwrap()
+            .is_ok());
+        edit(&mut m);
+        forge(&store, &m);
+        let report = porepatch::load::verify_store(&store, &NoProgress).unwrap();
+        assert!(
+            report.problems.iter().any(|p| p.problem.contains(needle)),
+            "{needle}: {:?}",
+            report.problems
+        );
+    }
+}
+
+#[test]
+fn verify_rejects_a_points_table_that_disagrees_with_the_shards() {
+    use porepatch::format::tables::{points_batch, write_parquet};
+    let (_dir, store, mut m) = good(Encoding::Raw);
+    let mut points = Dataset::open(&store, "main").unwrap().points().unwrap();
+    // Move one view from the last multi-view label to label 0: the n_views total is unchanged,
+    // but the shards no longer hold the rows the points table says.
+    let last = points.iter().rposition(|p| p.n_views >= 2).unwrap();
+    points[last].n_views -= 1;
+    points[0].n_views += 1;
+    let bytes = write_parquet(TableKind::Points, &points_batch(&points).unwrap()).unwrap();
+    let table = store
+        .put(ObjectKind::Table(TableKind::Points), &bytes)
+        .unwrap();
+    m["tables"]["points"]["id"] = Value::from(table.id.to_hex());
+    m["tables"]["points"]["raw_size"] = Value::from(table.raw_size);
+    forge(&store, &m);
+    let report = porepatch::load::verify_store(&store, &NoProgress).unwrap();
+    assert!(
+        report
+            .problems
+            .iter()
+            .any(|p| p.kind == "version" && p.problem.contains("n_views")),
+        "{:?}",
+        report.problems
+    );
+}

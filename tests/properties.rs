@@ -5,7 +5,7 @@ mod common;
 
 use common::{expected, options, temp_store, write_version, Input};
 use porepatch::format::PATCH_BYTES;
-use porepatch::writer::pairs::SplitMix64;
+use porepatch::rng::SplitMix64;
 use porepatch::writer::{PatchInput, PointInput};
 use porepatch::{Dataset, Encoding, Normalize, PairSource, RefExpect, SubjectInput};
 use proptest::prelude::*;

@@ -8,7 +8,7 @@ use std::collections::BTreeSet;
 use common::{expected, hand_made, options, temp_store, write_version, Expected, Input};
 use porepatch::format::{PairRow, Split, SubjectStatus, PATCH_BYTES};
 use porepatch::procedural::{procedural_subject, ProceduralSpec};
-use porepatch::writer::pairs::SplitMix64;
+use porepatch::rng::SplitMix64;
 use porepatch::{Dataset, Encoding, Normalize, PairSource, RefExpect, Store, VersionId};
 
 fn open_ref(store: &Store, id: &VersionId) -> Dataset {

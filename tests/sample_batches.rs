@@ -10,10 +10,10 @@ use std::collections::{BTreeMap, BTreeSet, HashSet};
 use common::{subject, temp_store, write_ref, Input};
 use porepatch::format::Split;
 use porepatch::procedural::{write_procedural_version, ProceduralSpec};
+use porepatch::rng::SplitMix64;
 use porepatch::sample::{
     Batch, GeometricConfig, GeometricNegatives, PointBatchSampler, SamplerConfig, SamplerMode,
 };
-use porepatch::writer::pairs::SplitMix64;
 use porepatch::{Dataset, Encoding, NoProgress, PairSource, Store, View};
 
 /// Two train subjects and a test subject; point p has 1–7 patches over 8 images, every fifth

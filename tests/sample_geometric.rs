@@ -3,8 +3,8 @@
 
 use porepatch::format::PointRow;
 use porepatch::procedural::{write_procedural_version, ProceduralSpec};
+use porepatch::rng::SplitMix64;
 use porepatch::sample::GeometricNegatives;
-use porepatch::writer::pairs::SplitMix64;
 use porepatch::{Dataset, Encoding, NoProgress, Store};
 use proptest::prelude::*;
 

@@ -1,11 +1,11 @@
 //! In-batch hardest negatives against an independent O(B²·D) reference: random inputs, exact
 //! ties, the eps mask, label exclusion, thread-count independence and input errors.
 
+use porepatch::rng::SplitMix64;
 use porepatch::sample::{
     hardest_negatives, hardest_negatives_labeled, hardest_negatives_naive, HardestConfig,
     HardestNegative, NegativeSide,
 };
-use porepatch::writer::pairs::SplitMix64;
 use proptest::prelude::*;
 
 /// Independent reference: every candidate as (distance f64, j, side rank), the minimum wins.

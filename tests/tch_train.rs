@@ -14,6 +14,7 @@ use porepatch::describe::torchscript::TorchScriptDescriptor;
 use porepatch::describe::{describe_indices, Descriptor, ModelOptions};
 use porepatch::eval::{fpr_at_recall, Compat};
 use porepatch::procedural::{write_procedural_version, ProceduralSpec};
+use porepatch::rng::SplitMix64;
 use porepatch::sample::{hardest_negatives, HardestConfig, PointBatchSampler, SamplerConfig};
 use porepatch::synth::{generate_workspace, SynthOptions};
 use porepatch::tensor::net::{export_torchscript, L2Net, L2NetConfig};
@@ -21,7 +22,6 @@ use porepatch::tensor::{
     batch_f32, batch_u8, from_batch, hardest_negative_loss, hardest_negatives_tensor, parse_device,
     LossConfig, PatchFormat,
 };
-use porepatch::writer::pairs::SplitMix64;
 use porepatch::{Dataset, Encoding, Error, NoProgress, Normalize, RefExpect, Store};
 use tch::nn::{self, ModuleT, OptimizerConfig};
 use tch::{Device, Kind, Tensor};

@@ -6,7 +6,7 @@ use serde::Serialize;
 
 use super::metrics::{check, fpr_at_recall, need_both, Compat};
 use crate::error::Result;
-use crate::writer::pairs::SplitMix64;
+use crate::rng::SplitMix64;
 
 /// A percentile bootstrap interval.
 #[derive(Clone, Debug, PartialEq, Serialize)]

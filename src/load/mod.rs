@@ -2,6 +2,7 @@
 //! builds the label → patches index, and memory-maps shards on first use.
 
 pub mod gather;
+mod verify;
 mod view;
 
 use std::fs::File;
@@ -13,6 +14,7 @@ use arrow_array::types::UInt32Type;
 use arrow_buffer::Buffer;
 
 pub use gather::Normalize;
+pub use verify::verify_store;
 pub use view::View;
 
 use crate::error::{Error, Result};
@@ -584,6 +586,12 @@ fn subject_ranges(manifest: &Manifest, subjects: &[SubjectRow]) -> Result<Vec<Ra
                 row.id, row.status, row.n_patches
             )));
         }
+        if row.reason.is_some() != (row.status == SubjectStatus::Failed) {
+            return Err(bad(format!(
+                "row {i}: subject {:?} has status {:?} and reason {:?}: reason is non-null exactly for failed subjects (SPEC.md §4.1)",
+                row.id, row.status, row.reason
+            )));
+        }
         out.push(start as u32..(start + rows) as u32);
         start += rows;
     }
@@ -593,5 +601,45 @@ fn subject_ranges(manifest: &Manifest, subjects: &[SubjectRow]) -> Result<Vec<Ra
             manifest.shards[shard].subject
         )));
     }
+    check_stats_against_subjects(manifest, subjects).map_err(bad)?;
     Ok(out)
+}
+
+/// `stats` (the manifest's Table 2) against the subjects table: subject counts by status and
+/// patch counts by split (SPEC.md §5.4).
+fn check_stats_against_subjects(
+    manifest: &Manifest,
+    subjects: &[SubjectRow],
+) -> std::result::Result<(), String> {
+    let st = &manifest.stats;
+    let ok = subjects
+        .iter()
+        .filter(|s| s.status == SubjectStatus::Ok)
+        .count() as u64;
+    let failed = subjects.len() as u64 - ok;
+    if (ok, failed) != (st.subjects_ok, st.subjects_failed) {
+        return Err(format!(
+            "{ok} ok and {failed} failed subjects, manifest stats.subjects_ok = {}, subjects_failed = {}",
+            st.subjects_ok, st.subjects_failed
+        ));
+    }
+    for (split, declared, member) in [
+        (Split::Train, st.patches_train, "patches_train"),
+        (Split::Test, st.patches_test, "patches_test"),
+        (Split::Holdout, st.patches_holdout, "patches_holdout"),
+    ] {
+        // Each n_patches was checked against the shards, whose total fits in u32.
+        let sum: u64 = subjects
+            .iter()
+            .filter(|s| s.split == split)
+            .map(|s| s.n_patches)
+            .sum();
+        if sum != declared {
+            return Err(format!(
+                "the {} subjects hold {sum} patches, manifest stats.{member} = {declared}",
+                split.as_str()
+            ));
+        }
+    }
+    Ok(())
 }

@@ -74,7 +74,7 @@ use super::{
 };
 use crate::error::{Error, Result};
 use crate::load::View;
-use crate::writer::pairs::SplitMix64;
+use crate::rng::SplitMix64;
 
 /// One batch for one rank.
 #[derive(Clone, Debug, PartialEq, Eq)]

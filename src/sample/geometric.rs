@@ -9,7 +9,7 @@ use super::kdtree::{Hit, KdTree};
 use crate::error::{Error, Result};
 use crate::format::PointRow;
 use crate::load::Dataset;
-use crate::writer::pairs::SplitMix64;
+use crate::rng::SplitMix64;
 
 /// One k-d tree per subject over the points table (`PointRow::xyz`), queried by label.
 ///

@@ -33,7 +33,7 @@ pub use hardest::{
     HardestNegative, NegativeSide,
 };
 
-use crate::writer::pairs::SplitMix64;
+use crate::rng::SplitMix64;
 
 /// Tag of the HardNet-mode label stream of one batch: words `[TAG_HARDNET, epoch, step]`.
 pub const TAG_HARDNET: u64 = 1;

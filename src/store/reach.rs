@@ -137,6 +137,28 @@ impl Store {
         Ok(marked)
     }
 
+    /// The ids of every version reachable from the refs whose manifest reads (the others are
+    /// problems `verify` reports).
+    pub(crate) fn readable_versions(&self) -> Result<Vec<VersionId>> {
+        let dir = self.root.join("refs");
+        let mut roots = Vec::new();
+        for entry in fs::read_dir(&dir).map_err(|e| Error::io(&dir, e))? {
+            let name = entry.map_err(|e| Error::io(&dir, e))?.file_name();
+            // Bad refs are reported by verify itself; the good ones still get checked.
+            if let Ok(Some(id)) = self.read_ref(&name.to_string_lossy()) {
+                roots.push(id);
+            }
+        }
+        let mut out = Vec::new();
+        self.walk_versions(roots, &mut |id, manifest| {
+            if manifest.is_ok() {
+                out.push(id);
+            }
+            Ok(())
+        })?;
+        Ok(out)
+    }
+
     /// Every version reachable from the refs (following parents present in the store), newest
     /// first (by `created`, then id).
     pub fn versions(&self) -> Result<Vec<(VersionId, Manifest)>> {

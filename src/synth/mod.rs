@@ -55,7 +55,7 @@ use std::path::{Path, PathBuf};
 use crate::error::{Error, Result};
 use crate::format::Split;
 use crate::progress::Progress;
-use crate::writer::pairs::SplitMix64;
+use crate::rng::SplitMix64;
 
 pub use render::RenderedView;
 pub use rig::SynthCamera;

@@ -2,7 +2,7 @@
 //! used (seed, subject, camera, pixel, lattice cell, …), never the next draw of a shared stream,
 //! so output cannot depend on how rayon splits the work.
 
-use crate::writer::pairs::SplitMix64;
+use crate::rng::SplitMix64;
 
 /// The SplitMix64 finaliser: a bijective 64-bit mixer with full avalanche.
 #[inline]

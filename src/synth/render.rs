@@ -12,7 +12,7 @@
 use nalgebra::Vector3;
 use rayon::prelude::*;
 
-use crate::writer::pairs::SplitMix64;
+use crate::rng::SplitMix64;
 
 use super::noise::{hash, normal, uniform};
 use super::rig::SynthCamera;

@@ -5,7 +5,7 @@
 use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
 
 use crate::colmap::{Camera, CameraModel, Pose};
-use crate::writer::pairs::SplitMix64;
+use crate::rng::SplitMix64;
 
 use super::noise::uniform;
 

@@ -11,7 +11,7 @@
 use nalgebra::Vector3;
 use rayon::prelude::*;
 
-use crate::writer::pairs::SplitMix64;
+use crate::rng::SplitMix64;
 
 use super::noise::{fbm3, hash, mix, ridge, uniform, unit, value3};
 use super::render::Lighting;

@@ -7,7 +7,7 @@
 //! Every bump has compact support and a closed-form gradient, so surface points and normals
 //! are exact (no finite differences) and cheap to evaluate millions of times.
 
-use crate::writer::pairs::SplitMix64;
+use crate::rng::SplitMix64;
 
 use super::noise::uniform;
 

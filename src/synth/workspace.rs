@@ -13,7 +13,7 @@ use crate::colmap::write::{
 use crate::colmap::{Image, Point2D, Point3D, Reconstruction, TrackElement};
 use crate::error::{Error, Result};
 use crate::progress::Progress;
-use crate::writer::pairs::SplitMix64;
+use crate::rng::SplitMix64;
 
 use super::noise::{hash, unit};
 use super::render::frames;

@@ -12,7 +12,7 @@ use porepatch::format::manifest::{Builder, Generator, Provenance, Source};
 use porepatch::format::{
     CameraRow, PatchMeta, PointRow, Split, SubjectRow, SubjectStatus, PATCH_BYTES,
 };
-use porepatch::writer::pairs::SplitMix64;
+use porepatch::rng::SplitMix64;
 use porepatch::writer::{PatchInput, PointInput};
 use porepatch::{
     CommitOptions, Encoding, NoProgress, PairSource, RefExpect, Store, SubjectInput, VersionId,

@@ -199,7 +199,7 @@ fn run(cli: Cli) -> porepatch::Result<ExitCode> {
                 Err(e) => return Err(e),
             };
             let bar = progress::Bar::new();
-            let rep = store.verify(&bar)?;
+            let rep = porepatch::load::verify_store(&store, &bar)?;
             drop(bar);
             if json {
                 let problems: Vec<_> = rep.problems.iter().map(|p| serde_json::json!({"object": p.object, "kind": p.kind, "problem": p.problem})).collect();
