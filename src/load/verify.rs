@@ -7,7 +7,7 @@
 use super::{Dataset, OpenOptions};
 use crate::error::Result;
 use crate::progress::Progress;
-use crate::store::{Problem, Store, VerifyReport};
+use crate::store::{Encoding, Problem, Store, VerifyReport};
 
 /// Verifies a store completely; problems are collected, never returned as errors, so one report
 /// names them all. Never modifies the store.
@@ -32,8 +32,13 @@ pub fn verify_store(store: &Store, progress: &dyn Progress) -> Result<VerifyRepo
 fn check_version(store: &Store, id: &str) -> Result<()> {
     // Objects were hashed by Store::verify; this pass checks structure and agreement.
     let ds = Dataset::open_with(store, id, OpenOptions::default())?;
-    for s in 0..ds.num_shards() {
-        ds.shard_pixels(s)?;
+    // Shards of a raw store are mapped in place. A zstd store would materialize them into
+    // `cache/`, and verify never writes: there the shard rows are checked against the tables
+    // through the manifest only (Dataset::open), and every object was hashed above.
+    if store.encoding() == Encoding::Raw {
+        for s in 0..ds.num_shards() {
+            ds.shard_pixels(s)?;
+        }
     }
     ds.cameras()?;
     ds.pairs()?;
