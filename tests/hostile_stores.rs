@@ -3,7 +3,7 @@
 
 mod common;
 
-use common::{hand_made, temp_store, write_ref};
+use common::{hand_made, temp_store, tree, write_ref};
 use porepatch::convert::ubc::{export_ubc, ExportOptions, IMPORT_BUILDER};
 use porepatch::format::{ObjectKind, TableKind};
 use porepatch::{Dataset, Encoding, Error, NoProgress, PairSource, RefExpect, Store};
@@ -27,23 +27,6 @@ fn forge(store: &Store, manifest: &Value) {
     store.set_ref("bad", &obj.id, RefExpect::Any).unwrap();
 }
 
-/// Every file under `root`, recursively.
-fn files_under(root: &std::path::Path) -> Vec<std::path::PathBuf> {
-    let mut out = Vec::new();
-    let mut stack = vec![root.to_path_buf()];
-    while let Some(dir) = stack.pop() {
-        for entry in std::fs::read_dir(&dir).unwrap() {
-            let path = entry.unwrap().path();
-            if path.is_dir() {
-                stack.push(path);
-            } else {
-                out.push(path);
-            }
-        }
-    }
-    out
-}
-
 #[test]
 fn export_never_writes_a_path_taken_from_the_manifest() {
     let (dir, store, mut m) = good(Encoding::Raw);
@@ -65,8 +48,8 @@ fn export_never_writes_a_path_taken_from_the_manifest() {
                 && text.contains(file),
             "{file}: {text}"
         );
-        let escaped: Vec<_> = files_under(dir.path())
-            .into_iter()
+        let escaped: Vec<_> = tree(dir.path())
+            .into_keys()
             .filter(|p| p.to_string_lossy().contains("escaped"))
             .collect();
         assert!(escaped.is_empty(), "{file}: wrote {escaped:?}");

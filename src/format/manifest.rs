@@ -285,7 +285,9 @@ impl Manifest {
         for (kind, t) in self.tables.present() {
             check_u32(&format!("tables.{}.rows", kind.name()), t.rows).map_err(&bad)?;
         }
-        if self.tables.pairs_hard.is_some() && format_minor(&self.format) == Some(0) {
+        if self.tables.pairs_hard.is_some()
+            && parse_format(&self.format).is_some_and(|(_, minor)| minor == 0)
+        {
             return Err(bad(format!(
                 "tables.pairs_hard is a format 1.1 member, but format = {:?}: a version with it must say {FORMAT_1_1:?} (SPEC.md §5.3)",
                 self.format
@@ -392,13 +394,19 @@ impl Manifest {
     }
 }
 
-/// The minor version of a `porepatch/<major>[.<minor>]` format string (0 when absent); `None`
-/// when it does not parse (`check_format` has refused such strings before this is asked).
-fn format_minor(format: &str) -> Option<u32> {
+/// `(major, minor)` of a `porepatch/<major>[.<minor>]` format string (minor 0 when absent),
+/// both plain decimal digits (no sign, no spaces, as SPEC.md §5.2 writes them); `None` for any
+/// other string.
+fn parse_format(format: &str) -> Option<(u32, u32)> {
+    let decimal = |t: &str| -> Option<u32> {
+        (!t.is_empty() && t.bytes().all(|b| b.is_ascii_digit()))
+            .then(|| t.parse().ok())
+            .flatten()
+    };
     let version = format.strip_prefix("porepatch/")?;
     match version.split_once('.') {
-        None => Some(0),
-        Some((_, minor)) => minor.parse().ok(),
+        None => Some((decimal(version)?, 0)),
+        Some((major, minor)) => Some((decimal(major)?, decimal(minor)?)),
     }
 }
 
@@ -443,28 +451,16 @@ fn check_format(id: &str, value: &Value) -> Result<()> {
                 id: id.to_string(),
                 reason: "missing string field \"format\"".into(),
             })?;
-    let version = format
+    format
         .strip_prefix("porepatch/")
         .ok_or_else(|| Error::InvalidManifest {
             id: id.to_string(),
             reason: format!("format = {format:?}: must start with \"porepatch/\""),
         })?;
-    let decimal = |t: &str| -> Option<u32> {
-        // Plain decimal digits only (no sign, no spaces), as SPEC.md §5.2 writes them.
-        (!t.is_empty() && t.bytes().all(|b| b.is_ascii_digit()))
-            .then(|| t.parse().ok())
-            .flatten()
-    };
-    let (major_text, minor_text) = match version.split_once('.') {
-        Some((major, minor)) => (major, Some(minor)),
-        None => (version, None),
-    };
-    let major = decimal(major_text)
-        .filter(|_| minor_text.is_none_or(|m| decimal(m).is_some()))
-        .ok_or_else(|| Error::InvalidManifest {
-            id: id.to_string(),
-            reason: format!("format = {format:?}: must be porepatch/<major>[.<minor>]"),
-        })?;
+    let (major, _) = parse_format(format).ok_or_else(|| Error::InvalidManifest {
+        id: id.to_string(),
+        reason: format!("format = {format:?}: must be porepatch/<major>[.<minor>]"),
+    })?;
     if major != FORMAT_MAJOR {
         return Err(Error::UnsupportedFormat {
             id: id.to_string(),

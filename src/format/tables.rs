@@ -18,7 +18,7 @@ use parquet::basic::{Compression, ZstdLevel};
 use parquet::file::properties::WriterProperties;
 
 use super::id::{ObjectKind, TableKind};
-use crate::error::{Error, Result};
+use crate::error::{BoxError, Error, Result};
 
 /// Whether a subject produced patches.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -343,15 +343,9 @@ pub fn read_parquet(
     columns: Option<&[&str]>,
 ) -> Result<TableData> {
     let bad = |reason: String| Error::table(id, ObjectKind::Table(kind).as_str(), reason);
-    // The decoder's error stays the source, so callers can inspect it.
-    let broken = |what: &str, e: parquet::errors::ParquetError| Error::InvalidTable {
-        id: id.to_string(),
-        kind: ObjectKind::Table(kind).as_str().to_string(),
-        reason: format!("{what}: {e}"),
-        source: Some(Box::new(e)),
-    };
+    let broken = |what: &str, e: BoxError| decode_error(id, kind, what, e);
     let builder = ParquetRecordBatchReaderBuilder::try_new(bytes::Bytes::from(bytes))
-        .map_err(|e| broken("not a readable Parquet file", e))?;
+        .map_err(|e| broken("not a readable Parquet file", e.into()))?;
     let mut builder = builder;
     if let Some(names) = columns {
         let schema = builder.schema().clone();
@@ -368,16 +362,11 @@ pub fn read_parquet(
     let reader = builder
         .with_batch_size(64 * 1024)
         .build()
-        .map_err(|e| broken("reader", e))?;
+        .map_err(|e| broken("reader", e.into()))?;
     let mut batches = Vec::new();
     let mut rows = 0;
     for batch in reader {
-        let batch = batch.map_err(|e| Error::InvalidTable {
-            id: id.to_string(),
-            kind: ObjectKind::Table(kind).as_str().to_string(),
-            reason: format!("decoding: {e}"),
-            source: Some(Box::new(e)),
-        })?;
+        let batch = batch.map_err(|e| broken("decoding", e.into()))?;
         rows += batch.num_rows();
         batches.push(batch);
     }
@@ -387,6 +376,16 @@ pub fn read_parquet(
         batches,
         rows,
     })
+}
+
+/// A table whose bytes did not decode; the decoder's error stays the source.
+fn decode_error(id: &str, kind: TableKind, what: &str, e: BoxError) -> Error {
+    Error::InvalidTable {
+        id: id.to_string(),
+        kind: ObjectKind::Table(kind).as_str().to_string(),
+        reason: format!("{what}: {e}"),
+        source: Some(e),
+    }
 }
 
 impl TableData {

@@ -213,7 +213,6 @@ impl Dataset {
         let shards = (0..manifest.shards.len())
             .map(|_| OnceLock::new())
             .collect();
-
         Ok(Dataset {
             store: store.clone(),
             id,

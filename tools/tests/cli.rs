@@ -1,65 +1,18 @@
 //! Integration tests of the `porepatch` binary: what a user types and what they see (help,
 //! Table-2 output, exit codes), plus determinism and gc/verify end to end through the CLI.
 
+mod common;
+
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Command;
 
+use common::{fails, ok, porepatch, s, stderr};
 use serde_json::Value;
-
-/// Fixed so that two demo runs record the same `created` time and hence the same version id.
-const EPOCH: &str = "1700000000";
 
 /// A tiny demo: 4 subjects so one lands in the test split (pairs are drawn), a few labels so
 /// each run takes milliseconds.
 const DEMO: &[&str] = &["--subjects", "4", "--labels", "30", "--views", "3"];
 
-fn porepatch(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_porepatch"))
-        .args(args)
-        .env("SOURCE_DATE_EPOCH", EPOCH)
-        .output()
-        .expect("spawn porepatch")
-}
-
-fn stdout(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stdout).into_owned()
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
-
-/// Runs a command that must succeed and returns its stdout.
-fn ok(args: &[&str]) -> String {
-    let o = porepatch(args);
-    assert!(
-        o.status.success(),
-        "porepatch {args:?} failed ({:?})\nstdout:\n{}\nstderr:\n{}",
-        o.status,
-        stdout(&o),
-        stderr(&o)
-    );
-    stdout(&o)
-}
-
-/// Runs a command that must fail with `code` and returns its stderr.
-fn fails(code: i32, args: &[&str]) -> String {
-    let o = porepatch(args);
-    assert_eq!(
-        o.status.code(),
-        Some(code),
-        "porepatch {args:?}\nstdout:\n{}\nstderr:\n{}",
-        stdout(&o),
-        stderr(&o)
-    );
-    stderr(&o)
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().expect("temp paths are UTF-8")
-}
-
-/// Writes a demo version into `store` under `reference` and returns demo's stdout.
 fn demo(store: &Path, reference: &str, seed: &str) -> String {
     let mut args = vec![
         "demo",

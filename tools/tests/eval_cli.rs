@@ -1,43 +1,16 @@
 //! `porepatch eval` end to end on a small procedural demo store: JSON and text reports, the
 //! per-subject breakdown, agreement with the library computed pair by pair, and error exits.
 
+mod common;
+
 use std::path::Path;
-use std::process::{Command, Output};
+
+use common::{fails, ok, s};
 
 use porepatch::describe::{describe_indices, open, ModelOptions};
 use porepatch::eval::{fpr_at_recall, roc_auc, Compat};
 use porepatch::{Dataset, NoProgress, Store};
 use serde_json::Value;
-
-fn porepatch(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_porepatch"))
-        .args(args)
-        .env("SOURCE_DATE_EPOCH", "1700000000")
-        .output()
-        .expect("spawn porepatch")
-}
-
-fn ok(args: &[&str]) -> String {
-    let o = porepatch(args);
-    assert!(
-        o.status.success(),
-        "porepatch {args:?} failed ({:?})\nstdout:\n{}\nstderr:\n{}",
-        o.status,
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    );
-    String::from_utf8_lossy(&o.stdout).into_owned()
-}
-
-fn fails(args: &[&str]) -> String {
-    let o = porepatch(args);
-    assert_eq!(o.status.code(), Some(2), "porepatch {args:?}: {o:?}");
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().expect("temp paths are UTF-8")
-}
 
 /// 8 subjects so two land in the test split (every 4th), 40 labels × 4 views each.
 fn demo(dir: &Path) -> std::path::PathBuf {
@@ -162,15 +135,18 @@ fn eval_errors_exit_2() {
     let dir = tempfile::tempdir().unwrap();
     let store = demo(dir.path());
     let st = s(&store);
-    let e = fails(&["eval", st, "demo", "--descriptor", "raw", "--pairs", "hard"]);
+    let e = fails(
+        2,
+        &["eval", st, "demo", "--descriptor", "raw", "--pairs", "hard"],
+    );
     assert!(e.contains("pairs_hard"), "{e}");
-    let e = fails(&["eval", st, "demo", "--descriptor", "nope"]);
+    let e = fails(2, &["eval", st, "demo", "--descriptor", "nope"]);
     assert!(e.contains("nope"), "{e}");
-    fails(&["eval", st, "demo"]); // no --descriptor
-    fails(&["eval"]); // neither STORE nor --distances
+    fails(2, &["eval", st, "demo"]); // no --descriptor
+    fails(2, &["eval"]); // neither STORE nor --distances
     let file = dir.path().join("d.csv");
     std::fs::write(&file, "distance,is_match\n0.1,1\n0.2,0\n").unwrap();
-    fails(&["eval", st, "--distances", s(&file)]);
+    fails(2, &["eval", st, "--distances", s(&file)]);
     let r = json(&["eval", "--distances", s(&file), "--json"]);
     assert_eq!(r["fpr95"], 0.0);
     let text = ok(&["eval", "--help"]);

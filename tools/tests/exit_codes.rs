@@ -2,37 +2,14 @@
 //! data, 3 I/O error, 4 conflict or busy store. A hostile store is an error exit (2) naming the
 //! object, never an abort (134) or a panic (101).
 
-use std::path::Path;
-use std::process::{Command, Output};
+mod common;
 
+use std::path::Path;
+
+use common::{fails as exits, s};
 use porepatch::format::ObjectKind;
 use porepatch::{RefExpect, Store};
 use serde_json::Value;
-
-fn porepatch(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_porepatch"))
-        .args(args)
-        .env("SOURCE_DATE_EPOCH", "1700000000")
-        .output()
-        .expect("spawn porepatch")
-}
-
-/// Runs a command, checks its exit code and returns its stderr.
-fn exits(code: i32, args: &[&str]) -> String {
-    let o = porepatch(args);
-    let err = String::from_utf8_lossy(&o.stderr).into_owned();
-    assert_eq!(
-        o.status.code(),
-        Some(code),
-        "porepatch {args:?}\nstdout:\n{}\nstderr:\n{err}",
-        String::from_utf8_lossy(&o.stdout)
-    );
-    err
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().expect("temp paths are UTF-8")
-}
 
 /// A small procedural demo store at `dir/store`, ref `demo`.
 fn demo(dir: &Path) -> std::path::PathBuf {

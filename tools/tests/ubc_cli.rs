@@ -1,40 +1,12 @@
 //! `porepatch export ubc` / `porepatch import ubc` end to end: what a user types and sees, exit
 //! codes, the stale-cache refusal and a byte-identical round trip.
 
+mod common;
+
 use std::collections::BTreeMap;
 use std::path::Path;
-use std::process::{Command, Output};
 
-const EPOCH: &str = "1700000000";
-
-fn porepatch(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_porepatch"))
-        .args(args)
-        .env("SOURCE_DATE_EPOCH", EPOCH)
-        .output()
-        .expect("spawn porepatch")
-}
-
-fn ok(args: &[&str]) -> String {
-    let o = porepatch(args);
-    assert!(
-        o.status.success(),
-        "porepatch {args:?} failed\nstdout:\n{}\nstderr:\n{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    );
-    String::from_utf8_lossy(&o.stdout).into_owned()
-}
-
-fn fails(code: i32, args: &[&str]) -> String {
-    let o = porepatch(args);
-    assert_eq!(o.status.code(), Some(code), "porepatch {args:?}");
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().expect("UTF-8 temp path")
-}
+use common::{fails, ok, s};
 
 fn files(dir: &Path) -> BTreeMap<String, Vec<u8>> {
     std::fs::read_dir(dir)

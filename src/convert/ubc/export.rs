@@ -12,14 +12,14 @@ use rayon::prelude::*;
 use super::bmp::{encode_sheet, CELLS};
 use super::m50::{self, select};
 use super::{ExportOptions, ExportReport, M50File, PairOrigin, DEFAULT_PAIRS, M50_SEED};
-
-/// The largest m50 file export writes (its patch ids are u32 like the format's).
-pub const MAX_M50_PAIRS: u64 = u32::MAX as u64;
 use crate::error::{Error, Result};
 use crate::format::{PairRow, PATCH_BYTES};
 use crate::load::Dataset;
 use crate::progress::Progress;
 use crate::writer::pairs::{random_pairs, PairUniverse};
+
+/// The largest m50 file export writes (its patch ids are u32 like the format's).
+pub const MAX_M50_PAIRS: u64 = u32::MAX as u64;
 
 /// Removes the temp directory unless disarmed (also when a panic unwinds through the export).
 struct TempDir {
