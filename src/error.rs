@@ -103,8 +103,8 @@ pub enum Error {
         /// Which rule was broken (field, value).
         reason: String,
     },
-    /// A manifest whose format version is newer than this reader understands.
-    #[error("manifest {id} has format {found:?}; this reader understands porepatch/1 (upgrade porepatch)")]
+    /// A manifest whose major format version is not the one this reader understands.
+    #[error("{}", unsupported_format(.id, .found))]
     UnsupportedFormat {
         /// Manifest id.
         id: String,
@@ -299,4 +299,22 @@ impl Error {
             rule: rule.into(),
         }
     }
+}
+
+/// The message of [`Error::UnsupportedFormat`]: says whether the data is newer or older.
+fn unsupported_format(id: &str, found: &str) -> String {
+    let major = found
+        .strip_prefix("porepatch/")
+        .and_then(|v| v.split('.').next())
+        .and_then(|m| m.parse::<u32>().ok());
+    let advice = match major {
+        Some(m) if m < crate::format::manifest::FORMAT_MAJOR => {
+            "older data: read it with the porepatch release that wrote it, or rebuild/re-import it"
+        }
+        _ => "newer data: upgrade porepatch",
+    };
+    format!(
+        "manifest {id} has format {found:?}; this reader understands porepatch/{} ({advice})",
+        crate::format::manifest::FORMAT_MAJOR
+    )
 }

@@ -20,7 +20,7 @@ fn good_store() -> (tempfile::TempDir, Store, Value) {
 
 /// Stores `manifest` as a manifest object, points `ref_name` at it and opens it.
 fn open_crafted(store: &Store, ref_name: &str, manifest: &Value) -> porepatch::Result<Dataset> {
-    let bytes = serde_json::to_vec(manifest).unwrap();
+    let bytes = porepatch::format::jcs::to_canonical(manifest).unwrap();
     let obj = store.put(ObjectKind::Manifest, &bytes).unwrap();
     store.set_ref(ref_name, &obj.id, RefExpect::Any).unwrap();
     Dataset::open(store, ref_name)
@@ -131,11 +131,28 @@ fn manifest_broken_rules_are_invalid() {
 fn newer_format_and_unknown_features_are_refused() {
     let (_d, store, good) = good_store();
     let mut m = good.clone();
-    m["format"] = Value::from("porepatch/2");
+    m["format"] = Value::from("porepatch/3");
     // A newer manifest may not match this reader's schema at all: still "newer".
     m.as_object_mut().unwrap().remove("stats");
     match open_crafted(&store, "new", &m) {
-        Err(Error::UnsupportedFormat { found, .. }) => assert_eq!(found, "porepatch/2"),
+        Err(e @ Error::UnsupportedFormat { .. }) => {
+            assert!(
+                e.to_string().contains("newer data: upgrade porepatch"),
+                "{e}"
+            )
+        }
+        other => panic!("{other:?}"),
+    }
+    // Format 1 (before canonical tables and RFC 8785 numbers) is older data.
+    let mut m = good.clone();
+    m["format"] = Value::from("porepatch/1");
+    match open_crafted(&store, "old", &m) {
+        Err(e @ Error::UnsupportedFormat { .. }) => {
+            assert!(
+                e.to_string().contains("\"porepatch/1\"") && e.to_string().contains("older data"),
+                "{e}"
+            )
+        }
         other => panic!("{other:?}"),
     }
     let mut m = good.clone();
@@ -144,9 +161,9 @@ fn newer_format_and_unknown_features_are_refused() {
         Err(Error::UnknownFeature { feature, .. }) => assert_eq!(feature, "x-new"),
         other => panic!("{other:?}"),
     }
-    // A newer minor version of format 1 with an extra member still opens.
+    // A newer minor version of format 2 with an extra member still opens.
     let mut m = good.clone();
-    m["format"] = Value::from("porepatch/1.3");
+    m["format"] = Value::from("porepatch/2.3");
     m["x_future_member"] = Value::from(1);
     assert!(open_crafted(&store, "minor", &m).is_ok());
 }

@@ -6,7 +6,6 @@ mod common;
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::path::PathBuf;
 
-use arrow_buffer::Buffer;
 use common::{expected, flip_byte, hand_made, options, temp_store, write_version};
 use porepatch::format::shard::decode_shard;
 use porepatch::format::{ObjectId, PairRow, PATCH_BYTES};
@@ -238,24 +237,12 @@ fn flipped_shard_pixel_is_found_with_verify_shards() {
     assert_problem(&fx.problems(), &fx.object("shard"), "shard");
 }
 
-/// Byte ranges of a shard file holding metadata: the schema message, the record batch's
-/// metadata, and the footer with its trailer.
+/// Byte ranges of a shard file holding metadata (SPEC.md §3.2's template): the header (magic,
+/// schema message, record batch metadata) and the tail (end-of-stream marker, footer, trailer).
 fn metadata_regions(bytes: &[u8]) -> Vec<std::ops::Range<usize>> {
     let len = bytes.len();
-    let footer_len = u32::from_le_bytes(bytes[len - 10..len - 6].try_into().unwrap()) as usize;
     assert_eq!(&bytes[len - 6..], b"ARROW1");
-    let footer = arrow_ipc::root_as_footer(&bytes[len - 10 - footer_len..len - 10]).unwrap();
-    let block = footer.recordBatches().unwrap().get(0);
-    let batch_meta =
-        block.offset() as usize..(block.offset() + i64::from(block.metaDataLength())) as usize;
-    // Schema message: magic padded to the IPC alignment, continuation marker, length,
-    // flatbuffer.
-    let at = (8..len)
-        .find(|&i| bytes[i..i + 4] == [0xFF; 4])
-        .expect("schema message");
-    let schema_len = u32::from_le_bytes(bytes[at + 4..at + 8].try_into().unwrap()) as usize;
-    assert!(schema_len > 0 && at + 8 + schema_len <= batch_meta.start);
-    vec![0..16 + schema_len, batch_meta, len - 10 - footer_len..len]
+    vec![0..512, 512..896, len - 450..len]
 }
 
 #[test]
@@ -269,7 +256,7 @@ fn flipped_shard_metadata_gives_invalid_shard_never_a_panic() {
     let decode = |bytes: &[u8]| {
         decode_shard(
             &s.id.to_hex(),
-            Buffer::from_slice_ref(bytes),
+            bytes::Bytes::copy_from_slice(bytes),
             s.rows,
             s.first_label,
             s.labels,
@@ -311,7 +298,12 @@ fn flipped_shard_metadata_gives_invalid_shard_never_a_panic() {
         regions
     );
     assert!(other_errors.is_empty(), "{other_errors:?}");
-    assert!(invalid > 100, "only {invalid} flips were detected");
+    // The metadata is a fixed template: every flip in it is detected.
+    let flips: usize = regions.iter().map(|r| r.len() * 2).sum();
+    assert_eq!(
+        invalid, flips,
+        "only {invalid} of {flips} flips were detected"
+    );
 
     // A sample through the loader, on the object file itself.
     let len = good.len();

@@ -132,7 +132,7 @@ fn derived_version_shares_objects_and_round_trips_pairs_hard() {
         .unwrap();
     let derived = Dataset::open(&store, "hard").unwrap();
     let m = derived.manifest();
-    assert_eq!(m.format, "porepatch/1.1");
+    assert_eq!(m.format, "porepatch/2.1");
     assert_eq!(m.parents, vec![base.id()]);
     assert_eq!(m.shards, base.manifest().shards, "shards are shared by id");
     assert_eq!(m.tables.pairs, base.manifest().tables.pairs);
@@ -147,7 +147,7 @@ fn derived_version_shares_objects_and_round_trips_pairs_hard() {
         Dataset::open(&store, "hard").unwrap().pairs_hard().unwrap(),
         Some(pairs)
     );
-    // The 1.1 manifest names the table with its kind.
+    // The 2.1 manifest names the table with its kind.
     let json = String::from_utf8(m.to_canonical_json().unwrap()).unwrap();
     assert!(json.contains("\"pairs_hard\":{\"id\":"), "{json}");
     assert!(json.contains("\"kind\":\"table:pairs_hard\""));
@@ -191,7 +191,7 @@ fn derive_checks_every_pair() {
 #[test]
 fn reader_checks_a_pairs_hard_table_written_by_someone_else() {
     use porepatch::format::manifest::TableRef;
-    use porepatch::format::tables::{pairs_batch_as, write_parquet};
+    use porepatch::format::tables::encode_pairs;
     use porepatch::format::{ObjectKind, TableKind};
     let (_dir, store) = procedural_store(2);
     let base = Dataset::open(&store, "base").unwrap();
@@ -201,16 +201,12 @@ fn reader_checks_a_pairs_hard_table_written_by_someone_else() {
         patch_b: 1,
         is_match: false,
     }];
-    let bytes = write_parquet(
-        TableKind::PairsHard,
-        &pairs_batch_as(TableKind::PairsHard, &rows).unwrap(),
-    )
-    .unwrap();
+    let bytes = encode_pairs(TableKind::PairsHard, &rows).unwrap();
     let obj = store
         .put(ObjectKind::Table(TableKind::PairsHard), &bytes)
         .unwrap();
     let mut m = base.manifest().clone();
-    m.format = "porepatch/1.1".into();
+    m.format = "porepatch/2.1".into();
     m.tables.pairs_hard = Some(TableRef {
         id: obj.id,
         kind: obj.kind,

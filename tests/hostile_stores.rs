@@ -22,7 +22,12 @@ fn good(encoding: Encoding) -> (tempfile::TempDir, Store, Value) {
 /// Stores a forged manifest (hashed, so its id is right) under ref `bad`.
 fn forge(store: &Store, manifest: &Value) {
     let obj = store
-        .put(ObjectKind::Manifest, &serde_json::to_vec(manifest).unwrap())
+        .put(
+            ObjectKind::Manifest,
+            &porepatch::format::jcs::to_canonical(manifest)
+                // A number beyond 2^53 has no canonical form: a hostile writer stores it anyway.
+                .unwrap_or_else(|_| serde_json::to_vec(manifest).unwrap()),
+        )
         .unwrap();
     store.set_ref("bad", &obj.id, RefExpect::Any).unwrap();
 }
@@ -77,7 +82,7 @@ fn options_with_segment(m: &mut Value, file: &str) {
 fn forged_m50_sizes_are_refused_before_they_size_anything() {
     let (dir, store, mut m) = good(Encoding::Raw);
     m["provenance"]["builder"]["name"] = Value::from(IMPORT_BUILDER);
-    for size in [1u64 << 60, u64::MAX, 41] {
+    for size in [1u64 << 52, (1u64 << 53) - 1, 41] {
         m["provenance"]["builder"]["options"] = json!({ "m50_sizes": [size] });
         forge(&store, &m);
         let ds = Dataset::open(&store, "bad").unwrap();
@@ -116,7 +121,7 @@ fn wrapping_label_and_row_sums_are_invalid_not_a_panic() {
             Box::new(|m: &mut Value| m["shards"][0]["rows"] = Value::from(1u64 << 40)),
         ),
         (
-            "patches_train + patches_test + patches_holdout",
+            "patches_train",
             Box::new(|m: &mut Value| {
                 let total = m["stats"]["patches_total"].as_u64().unwrap();
                 m["stats"]["patches_train"] = Value::from(u64::MAX);
@@ -158,7 +163,7 @@ fn declared_table_sizes_are_checked_before_allocating() {
     for encoding in [Encoding::Raw, Encoding::Zstd] {
         let (_dir, store, good) = good(encoding);
         let real = good["tables"]["points"]["raw_size"].as_u64().unwrap();
-        for declared in [1u64 << 62, real + 1] {
+        for declared in [1u64 << 52, real + 1] {
             let mut m = good.clone();
             m["tables"]["points"]["raw_size"] = Value::from(declared);
             forge(&store, &m);
@@ -167,7 +172,7 @@ fn declared_table_sizes_are_checked_before_allocating() {
             let text = err.to_string();
             assert!(text.contains(id), "{encoding:?} {declared}: {text}");
             match (&err, declared) {
-                (Error::LimitExceeded { value, .. }, d) if d == 1 << 62 => {
+                (Error::LimitExceeded { value, .. }, d) if d == 1 << 52 => {
                     assert_eq!(*value, d)
                 }
                 (Error::SizeMismatch { expected, .. }, d) if d == real + 1 => {
@@ -192,20 +197,20 @@ fn a_1_1_member_under_format_1_is_invalid() {
     match Dataset::open(&store, "bad") {
         Err(Error::InvalidManifest { reason, .. }) => {
             assert!(
-                reason.contains("pairs_hard") && reason.contains("1.1"),
+                reason.contains("pairs_hard") && reason.contains("2.1"),
                 "{reason}"
             )
         }
         other => panic!("{other:?}"),
     }
-    m["format"] = Value::from("porepatch/1.1");
+    m["format"] = Value::from("porepatch/2.1");
     forge(&store, &m);
-    Dataset::open(&store, "bad").expect("the same member under 1.1 is fine");
+    Dataset::open(&store, "bad").expect("the same member under 2.1 is fine");
     for format in [
-        "porepatch/1.x",
-        "porepatch/1.",
+        "porepatch/2.x",
+        "porepatch/2.",
         "porepatch/+1",
-        "porepatch/1.1.1",
+        "porepatch/2.1.1",
     ] {
         m["format"] = Value::from(format);
         forge(&store, &m);
@@ -224,7 +229,7 @@ fn decode_shard_refuses_label_ranges_past_u32() {
     let bytes = std::fs::read(store.object_path(&id)).unwrap();
     let rows = shard["rows"].as_u64().unwrap();
     for (first, labels) in [(u64::MAX, 2), (u64::from(u32::MAX), 2), (1, u64::MAX)] {
-        let buffer = arrow_buffer::Buffer::from_vec(bytes.clone());
+        let buffer = bytes::Bytes::from(bytes.clone());
         match porepatch::format::shard::decode_shard("s", buffer, rows, first, labels) {
             Err(Error::InvalidShard { reason, .. }) => {
                 assert!(reason.contains("label"), "{reason}")
@@ -338,7 +343,7 @@ fn verify_rejects_forged_stats_and_row_counts_naming_the_rule() {
 
 #[test]
 fn verify_rejects_a_points_table_that_disagrees_with_the_shards() {
-    use porepatch::format::tables::{points_batch, write_parquet};
+    use porepatch::format::tables::encode_points;
     let (_dir, store, mut m) = good(Encoding::Raw);
     let mut points = Dataset::open(&store, "main").unwrap().points().unwrap();
     // Move one view from the last multi-view label to label 0: the n_views total is unchanged,
@@ -346,7 +351,7 @@ fn verify_rejects_a_points_table_that_disagrees_with_the_shards() {
     let last = points.iter().rposition(|p| p.n_views >= 2).unwrap();
     points[last].n_views -= 1;
     points[0].n_views += 1;
-    let bytes = write_parquet(TableKind::Points, &points_batch(&points).unwrap()).unwrap();
+    let bytes = encode_points(&points).unwrap();
     let table = store
         .put(ObjectKind::Table(TableKind::Points), &bytes)
         .unwrap();

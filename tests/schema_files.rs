@@ -4,9 +4,8 @@ mod common;
 
 use std::path::PathBuf;
 
-use arrow_schema::{DataType, Field, Schema};
 use common::{hand_made, temp_store, write_ref};
-use porepatch::format::shard::shard_schema;
+use porepatch::format::shard::SHARD_COLUMNS;
 use porepatch::format::tables::table_schema;
 use porepatch::format::TableKind;
 use porepatch::{Encoding, PairSource};
@@ -20,31 +19,11 @@ fn schema_file(name: &str) -> Value {
     serde_json::from_str(&text).unwrap_or_else(|e| panic!("{path:?}: {e}"))
 }
 
-/// The json type name of an Arrow type, as the schema files spell it.
-fn type_name(dt: &DataType) -> String {
-    match dt {
-        DataType::UInt8 => "uint8".into(),
-        DataType::UInt32 => "uint32".into(),
-        DataType::UInt64 => "uint64".into(),
-        DataType::Int32 => "int32".into(),
-        DataType::Float32 => "float32".into(),
-        DataType::Float64 => "float64".into(),
-        DataType::Utf8 => "utf8".into(),
-        DataType::Boolean => "bool".into(),
-        DataType::FixedSizeBinary(n) => format!("fixed_size_binary[{n}]"),
-        DataType::List(item) => format!("list<{}>", type_name(item.data_type())),
-        other => panic!("no json name for {other:?}"),
-    }
-}
-
-/// (name, type, nullable) of every field, in order.
-fn rust_fields(schema: &Schema) -> Vec<(String, String, bool)> {
-    schema
-        .fields()
+/// (name, type, nullable) of every column of a table kind, in order.
+fn rust_fields(kind: TableKind) -> Vec<(String, String, bool)> {
+    table_schema(kind)
         .iter()
-        .map(|f: &std::sync::Arc<Field>| {
-            (f.name().clone(), type_name(f.data_type()), f.is_nullable())
-        })
+        .map(|(name, ty)| (name.to_string(), ty.name().to_string(), ty.nullable()))
         .collect()
 }
 
@@ -68,26 +47,27 @@ fn json_fields(file: &Value) -> Vec<(String, String, bool)> {
 #[test]
 fn shard_schema_matches_file() {
     let file = schema_file("shard.arrow.json");
-    assert_eq!(file["format"], "porepatch/1");
-    let schema = shard_schema();
-    assert_eq!(rust_fields(&schema), json_fields(&file));
-    assert!(schema.metadata().is_empty(), "shard schema has no metadata");
-    assert!(schema.fields().iter().all(|f| f.metadata().is_empty()));
+    assert_eq!(file["format"], "porepatch/2");
+    let rust: Vec<(String, String, bool)> = SHARD_COLUMNS
+        .iter()
+        .map(|(n, t)| (n.to_string(), t.to_string(), false))
+        .collect();
+    assert_eq!(rust, json_fields(&file));
 }
 
 #[test]
 fn table_schemas_match_files() {
     for kind in TableKind::ALL {
         let file = schema_file(&format!("{}.arrow.json", kind.name()));
-        // Optional tables arrived with format 1.1.
+        // Optional tables arrived with format 2.1.
         let since = if TableKind::REQUIRED.contains(&kind) {
-            "porepatch/1"
+            "porepatch/2"
         } else {
-            "porepatch/1.1"
+            "porepatch/2.1"
         };
         assert_eq!(file["format"], since, "{}", kind.name());
         assert_eq!(
-            rust_fields(&table_schema(kind)),
+            rust_fields(kind),
             json_fields(&file),
             "table {}",
             kind.name()
@@ -174,7 +154,7 @@ fn committed_manifest_has_every_required_member() {
         assert_eq!(shard["kind"], "shard");
     }
     // A few of the schema's value rules, checked by hand.
-    assert_eq!(m["format"], "porepatch/1");
+    assert_eq!(m["format"], "porepatch/2");
     assert_eq!(m["provenance"]["patch_size"], 64);
     let created = m["created"].as_str().unwrap();
     assert_eq!(created, common::CREATED);

@@ -204,13 +204,12 @@ fn provenance(options: &BuildOptions, subjects_with_keypoint_files: usize) -> Pr
     opts.insert("shard_bytes".into(), options.shard_bytes.into());
     Provenance {
         generator: options.generator.clone(),
+        // Names only: the detector's parameters are recorded as numbers in `builder.options.dog`
+        // (formatting floats into a string would tie the version id to one language's printer).
         keypoint_detector: if subjects_with_keypoint_files > 0 {
-            format!("keypoints files ({subjects_with_keypoint_files} subjects), else porepatch DoG")
+            format!("keypoints files ({subjects_with_keypoint_files} subjects), else porepatch DoG (builder.options.dog)")
         } else {
-            format!(
-            "porepatch DoG, PSIFT-style fine scales (sigma0 {}, {} scales x {} octaves, contrast {}, edge {})",
-            d.sigma0, d.scales_per_octave, d.octaves, d.contrast_threshold, d.edge_threshold
-            )
+            "porepatch DoG, PSIFT-style fine scales (builder.options.dog)".to_string()
         },
         anchor_threshold_px: p.anchor_threshold_px,
         patch_size: PATCH_SIZE as u32,

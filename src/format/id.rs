@@ -121,7 +121,7 @@ pub enum TableKind {
     Points,
     /// Verification pairs of the test split.
     Pairs,
-    /// Mined hard verification pairs (optional; format 1.1).
+    /// Mined hard verification pairs (optional; format 2.1).
     PairsHard,
 }
 
@@ -135,7 +135,7 @@ impl TableKind {
         TableKind::PairsHard,
     ];
 
-    /// The tables every version has (format 1.0); the others are optional members.
+    /// The tables every version has (format 2.0); the others are optional members.
     pub const REQUIRED: [TableKind; 4] = [
         TableKind::Subjects,
         TableKind::Cameras,

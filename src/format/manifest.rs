@@ -10,15 +10,15 @@ use super::id::{ObjectId, ObjectKind, TableKind, VersionId};
 use crate::error::{Error, Result};
 
 /// The format string this crate writes.
-pub const FORMAT: &str = "porepatch/1";
-/// The format string of versions that use a 1.1 member (`tables.pairs_hard`).
-pub const FORMAT_1_1: &str = "porepatch/1.1";
+pub const FORMAT: &str = "porepatch/2";
+/// The format string of versions that use a 2.1 member (`tables.pairs_hard`).
+pub const FORMAT_2_1: &str = "porepatch/2.1";
 /// The major format version this reader understands.
-pub const FORMAT_MAJOR: u32 = 1;
+pub const FORMAT_MAJOR: u32 = 2;
 /// Required features this reader implements. A manifest listing any other required feature is
-/// refused (SPEC.md §5.2). Format 1.0 defines none.
+/// refused (SPEC.md §5.2). Format 2.0 defines none.
 pub const KNOWN_FEATURES: &[&str] = &[];
-/// The patch side length, in pixels, fixed by format 1.
+/// The patch side length, in pixels, fixed by format 2.
 pub const PATCH_SIZE: usize = 64;
 /// Bytes per patch (64 × 64 u8, row-major).
 pub const PATCH_BYTES: usize = PATCH_SIZE * PATCH_SIZE;
@@ -91,7 +91,7 @@ pub struct Provenance {
     pub keypoint_detector: String,
     /// Anchor threshold in pixels (the paper uses 5).
     pub anchor_threshold_px: f64,
-    /// Patch side in pixels; 64 in format 1.
+    /// Patch side in pixels; 64 in format 2.
     pub patch_size: u32,
     /// Source data.
     pub source: Source,
@@ -134,7 +134,7 @@ pub struct Tables {
     pub points: TableRef,
     /// `table:pairs`.
     pub pairs: TableRef,
-    /// `table:pairs_hard` (format 1.1, optional): mined hard verification pairs.
+    /// `table:pairs_hard` (format 2.1, optional): mined hard verification pairs.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub pairs_hard: Option<TableRef>,
 }
@@ -213,14 +213,12 @@ impl Manifest {
         tables.chain(shards).collect()
     }
 
-    /// The canonical JSON bytes of this manifest (SPEC.md §5.1): object keys sorted by code
-    /// point, no insignificant whitespace, UTF-8.
+    /// The canonical JSON bytes of this manifest (SPEC.md §5.1, RFC 8785): members sorted by key,
+    /// no whitespace, ECMAScript number forms; fails on an integer beyond 2^53 - 1.
     pub fn to_canonical_json(&self) -> Result<Vec<u8>> {
         let value = serde_json::to_value(self)
             .map_err(|e| Error::input("manifest", "<unserializable>", e.to_string()))?;
-        let mut out = Vec::new();
-        write_canonical(&value, &mut out);
-        Ok(out)
+        super::jcs::to_canonical(&value).map_err(|e| Error::input("manifest", "<value>", e))
     }
 
     /// Parses and validates manifest bytes read from object `id` (SPEC.md §5.2).
@@ -232,6 +230,20 @@ impl Manifest {
         // Format and feature checks come first so that a newer manifest whose other fields no
         // longer match this reader's schema is reported as "newer", not as "malformed".
         check_format(id, &value)?;
+        let canonical =
+            super::jcs::to_canonical(&value).map_err(|reason| Error::InvalidManifest {
+                id: id.to_string(),
+                reason,
+            })?;
+        if canonical != bytes {
+            // Invariant: `bytes` parsed, so the check gives its reason.
+            let reason = super::jcs::check_canonical(bytes)
+                .expect_err("bytes differ from their canonical form");
+            return Err(Error::InvalidManifest {
+                id: id.to_string(),
+                reason,
+            });
+        }
         // serde_path_to_error names the member that is missing or of the wrong type.
         let manifest: Manifest =
             serde_path_to_error::deserialize(value).map_err(|e| Error::InvalidManifest {
@@ -268,7 +280,7 @@ impl Manifest {
         }
         if self.provenance.patch_size as usize != PATCH_SIZE {
             return Err(bad(format!(
-                "provenance.patch_size = {}: format 1 requires {PATCH_SIZE}",
+                "provenance.patch_size = {}: format 2 requires {PATCH_SIZE}",
                 self.provenance.patch_size
             )));
         }
@@ -289,7 +301,7 @@ impl Manifest {
             && parse_format(&self.format).is_some_and(|(_, minor)| minor == 0)
         {
             return Err(bad(format!(
-                "tables.pairs_hard is a format 1.1 member, but format = {:?}: a version with it must say {FORMAT_1_1:?} (SPEC.md §5.3)",
+                "tables.pairs_hard is a format 2.1 member, but format = {:?}: a version with it must say {FORMAT_2_1:?} (SPEC.md §5.3)",
                 self.format
             )));
         }
@@ -306,7 +318,7 @@ impl Manifest {
             rows += s.rows;
             if rows > u64::from(u32::MAX) || next_label > u64::from(u32::MAX) {
                 return Err(bad(format!(
-                    "shards[..={i}] hold {rows} patches / {next_label} labels: format 1 indexes patches and labels with u32 (at most {})",
+                    "shards[..={i}] hold {rows} patches / {next_label} labels: format 2 indexes patches and labels with u32 (at most {})",
                     u32::MAX
                 )));
             }
@@ -410,11 +422,11 @@ fn parse_format(format: &str) -> Option<(u32, u32)> {
     }
 }
 
-/// A count that format 1 stores in u32 (patches, labels, table rows).
+/// A count that format 2 stores in u32 (patches, labels, table rows).
 fn check_u32(member: &str, value: u64) -> std::result::Result<(), String> {
     if value > u64::from(u32::MAX) {
         Err(format!(
-            "{member} = {value}: format 1 counts fit in u32 (at most {})",
+            "{member} = {value}: format 2 counts fit in u32 (at most {})",
             u32::MAX
         ))
     } else {
@@ -484,43 +496,6 @@ fn check_format(id: &str, value: &Value) -> Result<()> {
         }
     }
     Ok(())
-}
-
-/// Writes `value` as canonical JSON: keys sorted by code point whatever serde_json's map type
-/// is (a dependency enabling `preserve_order` must not change version ids), no whitespace.
-fn write_canonical(value: &Value, out: &mut Vec<u8>) {
-    match value {
-        Value::Object(map) => {
-            let mut keys: Vec<&String> = map.keys().collect();
-            keys.sort();
-            out.push(b'{');
-            for (i, k) in keys.into_iter().enumerate() {
-                if i > 0 {
-                    out.push(b',');
-                }
-                write_scalar(&Value::String(k.clone()), out);
-                out.push(b':');
-                write_canonical(&map[k], out);
-            }
-            out.push(b'}');
-        }
-        Value::Array(items) => {
-            out.push(b'[');
-            for (i, v) in items.iter().enumerate() {
-                if i > 0 {
-                    out.push(b',');
-                }
-                write_canonical(v, out);
-            }
-            out.push(b']');
-        }
-        scalar => write_scalar(scalar, out),
-    }
-}
-
-fn write_scalar(value: &Value, out: &mut Vec<u8>) {
-    // Invariant: serializing a scalar Value into a Vec cannot fail.
-    serde_json::to_writer(&mut *out, value).expect("scalar JSON serialization is infallible");
 }
 
 /// The creation timestamp to record: `SOURCE_DATE_EPOCH` when set (reproducible builds), else

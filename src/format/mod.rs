@@ -1,7 +1,9 @@
-//! The PorePatch format 1 (SPEC.md): object ids, the manifest, patch shards and metadata tables.
+//! The PorePatch format 2 (SPEC.md): object ids, the manifest, patch shards and metadata tables.
 
 pub mod id;
+pub mod jcs;
 pub mod manifest;
+pub mod parquet;
 pub mod shard;
 pub mod tables;
 

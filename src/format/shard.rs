@@ -1,17 +1,16 @@
 //! Patch shards (SPEC.md §3): one Arrow IPC file per subject (or per part of a large subject),
 //! holding exactly one record batch, readable zero-copy from a memory map.
+//!
+//! A shard's bytes are fixed by its rows: the Arrow metadata is the template
+//! `schema/shard-template.hex` with the row-dependent integers patched in (SPEC.md §3.2), so any
+//! implementation writes the same bytes, and this reader checks a shard by comparing against
+//! the template rather than by parsing FlatBuffers.
 
 use std::io::Write;
 use std::path::Path;
-use std::sync::Arc;
+use std::sync::OnceLock;
 
-use arrow_array::{
-    Array, FixedSizeBinaryArray, Float32Array, RecordBatch, UInt32Array, UInt64Array,
-};
-use arrow_buffer::Buffer;
-use arrow_ipc::reader::{read_footer_length, FileDecoder};
-use arrow_ipc::writer::{FileWriter, IpcWriteOptions};
-use arrow_schema::{DataType, Field, Schema, SchemaRef};
+use bytes::Bytes;
 
 use super::manifest::PATCH_BYTES;
 use crate::error::{Error, Result};
@@ -31,29 +30,87 @@ pub struct PatchMeta {
     pub y: f32,
 }
 
-/// The Arrow schema every shard has, exactly (names, types, non-nullable, no metadata).
-pub fn shard_schema() -> SchemaRef {
-    Arc::new(Schema::new(vec![
-        Field::new("label", DataType::UInt32, false),
-        Field::new("point_id", DataType::UInt64, false),
-        Field::new("image_id", DataType::UInt32, false),
-        Field::new("x", DataType::Float32, false),
-        Field::new("y", DataType::Float32, false),
-        Field::new(
-            "pixels",
-            DataType::FixedSizeBinary(PATCH_BYTES as i32),
-            false,
-        ),
-    ]))
+/// The shard's columns (name, `schema/` type name), in order; all non-nullable (SPEC.md §3.1).
+pub const SHARD_COLUMNS: [(&str, &str); 6] = [
+    ("label", "uint32"),
+    ("point_id", "uint64"),
+    ("image_id", "uint32"),
+    ("x", "float32"),
+    ("y", "float32"),
+    ("pixels", "fixed_size_binary[4096]"),
+];
+
+/// Bytes per row of each column, in schema order: label, point_id, image_id, x, y, pixels.
+const WIDTHS: [usize; 6] = [4, 8, 4, 4, 4, PATCH_BYTES];
+/// Byte offsets patched in the template's header (SPEC.md §3.2).
+const BODY_LENGTH_AT: usize = 544;
+const ROWS_AT: usize = 584;
+const NODES_AT: usize = 600;
+const BUFFERS_AT: usize = 704;
+const TAIL_BODY_LENGTH_AT: usize = 424;
+
+/// The template's header and tail sections.
+fn template() -> &'static (Vec<u8>, Vec<u8>) {
+    static TEMPLATE: OnceLock<(Vec<u8>, Vec<u8>)> = OnceLock::new();
+    TEMPLATE.get_or_init(|| {
+        let text = include_str!("../../schema/shard-template.hex");
+        let mut sections = [Vec::new(), Vec::new()];
+        let mut current = None;
+        for line in text.lines().filter(|l| !l.starts_with('#')) {
+            match line {
+                "[header]" => current = Some(0),
+                "[tail]" => current = Some(1),
+                hex => {
+                    // Invariant: the committed template is well-formed hex (tested).
+                    let section = &mut sections[current.expect("hex before a section")];
+                    for pair in hex.as_bytes().chunks(2) {
+                        let digits = std::str::from_utf8(pair).expect("ASCII hex");
+                        section.push(u8::from_str_radix(digits, 16).expect("hex digit pair"));
+                    }
+                }
+            }
+        }
+        let [header, tail] = sections;
+        (header, tail)
+    })
 }
 
-/// An Arrow error while writing a shard to `path`: an I/O failure (a full disk) stays an
-/// [`Error::Io`] on that path, anything else is an [`Error::Encode`].
-fn arrow_error(e: arrow_schema::ArrowError, path: &Path) -> Error {
-    match e {
-        arrow_schema::ArrowError::IoError(_, io) => Error::io(path, io),
-        other => Error::encode("shard", path, other),
+fn padded(n: usize) -> usize {
+    n.div_ceil(64) * 64
+}
+
+/// The layout of a shard of `rows` rows: each column's start within the file, the body length
+/// and the file size; `None` when it would not fit in memory.
+fn layout(rows: usize) -> Option<([usize; 6], usize, usize)> {
+    let (header, tail) = template();
+    let mut starts = [0usize; 6];
+    let mut body = 0usize;
+    for (c, width) in WIDTHS.iter().enumerate() {
+        starts[c] = header.len().checked_add(body)?;
+        body = body.checked_add(padded(rows.checked_mul(*width)?))?;
     }
+    let size = header.len().checked_add(body)?.checked_add(tail.len())?;
+    Some((starts, body, size))
+}
+
+/// The header and tail of a shard of `rows` rows (the template with its integers patched).
+fn frame(rows: usize, starts: &[usize; 6], body: usize) -> (Vec<u8>, Vec<u8>) {
+    let (header, tail) = template();
+    let (mut header, mut tail) = (header.clone(), tail.clone());
+    let put = |buf: &mut Vec<u8>, at: usize, v: usize| {
+        buf[at..at + 8].copy_from_slice(&(v as u64).to_le_bytes());
+    };
+    put(&mut header, BODY_LENGTH_AT, body);
+    put(&mut header, ROWS_AT, rows);
+    for k in 0..6 {
+        put(&mut header, NODES_AT + 16 * k, rows);
+        let offset = starts[k] - starts[0];
+        put(&mut header, BUFFERS_AT + 32 * k, offset);
+        put(&mut header, BUFFERS_AT + 32 * k + 16, offset);
+        put(&mut header, BUFFERS_AT + 32 * k + 24, rows * WIDTHS[k]);
+    }
+    put(&mut tail, TAIL_BODY_LENGTH_AT, body);
+    (header, tail)
 }
 
 /// Encodes one shard into `out` (which writes to `path`, named in errors): `meta[i]` describes
@@ -72,95 +129,102 @@ pub fn write_shard(
             format!("must be exactly {PATCH_BYTES} bytes per patch"),
         ));
     }
-    let schema = shard_schema();
-    let column = |f: &dyn Fn(&PatchMeta) -> u32| UInt32Array::from_iter_values(meta.iter().map(f));
-    let batch = RecordBatch::try_new(
-        schema.clone(),
-        vec![
-            Arc::new(column(&|m| m.label)),
-            Arc::new(UInt64Array::from_iter_values(
-                meta.iter().map(|m| m.point_id),
-            )),
-            Arc::new(column(&|m| m.image_id)),
-            Arc::new(Float32Array::from_iter_values(meta.iter().map(|m| m.x))),
-            Arc::new(Float32Array::from_iter_values(meta.iter().map(|m| m.y))),
-            Arc::new(
-                FixedSizeBinaryArray::try_new(PATCH_BYTES as i32, Buffer::from_vec(pixels), None)
-                    .map_err(|e| arrow_error(e, path))?,
-            ),
-        ],
-    )
-    .map_err(|e| arrow_error(e, path))?;
-    // Default IPC options are the format's: metadata V5, 64-byte alignment, no compression.
-    let options = IpcWriteOptions::default();
-    let arrow_err = |e: arrow_schema::ArrowError| arrow_error(e, path);
-    let mut writer = FileWriter::try_new_with_options(out, &schema, options).map_err(arrow_err)?;
-    writer.write(&batch).map_err(arrow_err)?;
-    writer.finish().map_err(arrow_err)?;
+    let rows = meta.len();
+    let (starts, body, _) = layout(rows).ok_or_else(|| Error::LimitExceeded {
+        what: "shard rows".into(),
+        value: rows as u64,
+        limit: (usize::MAX / PATCH_BYTES) as u64,
+    })?;
+    let (header, tail) = frame(rows, &starts, body);
+    let mut columns: Vec<Vec<u8>> = WIDTHS[..5]
+        .iter()
+        .map(|w| Vec::with_capacity(padded(rows * w)))
+        .collect();
+    for m in meta {
+        columns[0].extend(m.label.to_le_bytes());
+        columns[1].extend(m.point_id.to_le_bytes());
+        columns[2].extend(m.image_id.to_le_bytes());
+        columns[3].extend(m.x.to_le_bytes());
+        columns[4].extend(m.y.to_le_bytes());
+    }
+    let io = |e| Error::io(path, e);
+    out.write_all(&header).map_err(io)?;
+    for column in &mut columns {
+        column.resize(padded(column.len()), 0);
+        out.write_all(column).map_err(io)?;
+    }
+    // 4096 bytes per row is already a multiple of 64: the pixels need no padding.
+    out.write_all(&pixels).map_err(io)?;
+    out.write_all(&tail).map_err(io)?;
     Ok(())
 }
 
-/// A decoded shard whose columns borrow from one buffer (normally a memory map): reading a
+/// A checked shard whose columns borrow from one buffer (normally a memory map): reading a
 /// patch is a slice of the mapped file, no copy.
 #[derive(Debug)]
 pub struct ShardColumns {
-    /// `label` column.
-    pub labels: UInt32Array,
-    /// `point_id` column.
-    pub point_ids: UInt64Array,
-    /// `image_id` column.
-    pub image_ids: UInt32Array,
-    /// `x` column.
-    pub xs: Float32Array,
-    /// `y` column.
-    pub ys: Float32Array,
-    /// `pixels` column.
-    pub pixels: FixedSizeBinaryArray,
+    data: Bytes,
+    rows: usize,
+    starts: [usize; 6],
 }
 
 impl ShardColumns {
     /// Number of patches.
     pub fn len(&self) -> usize {
-        self.labels.len()
+        self.rows
     }
 
     /// True for a shard without rows (never written by this crate).
     pub fn is_empty(&self) -> bool {
-        self.len() == 0
+        self.rows == 0
+    }
+
+    fn field<const N: usize>(&self, column: usize, row: usize) -> [u8; N] {
+        let at = self.starts[column] + row * N;
+        // Invariant: `decode_shard` checked the file holds `rows` values of every column, and
+        // callers check `row < len`.
+        self.data[at..at + N].try_into().expect("N bytes")
+    }
+
+    /// The label of row `row` (caller checks `row < len`).
+    #[inline]
+    pub fn label(&self, row: usize) -> u32 {
+        u32::from_le_bytes(self.field(0, row))
     }
 
     /// The pixels of row `row` (caller checks `row < len`).
     #[inline]
     pub fn pixels_of(&self, row: usize) -> &[u8; PATCH_BYTES] {
-        let start = row * PATCH_BYTES;
-        let slice = &self.pixels.value_data()[start..start + PATCH_BYTES];
+        let start = self.starts[5] + row * PATCH_BYTES;
         // Invariant: the slice is exactly PATCH_BYTES long.
-        slice.try_into().expect("slice of PATCH_BYTES")
+        self.data[start..start + PATCH_BYTES]
+            .try_into()
+            .expect("slice of PATCH_BYTES")
     }
 
     /// The whole pixel buffer, `len * 4096` bytes in row order.
     pub fn pixel_data(&self) -> &[u8] {
-        &self.pixels.value_data()[..self.len() * PATCH_BYTES]
+        &self.data[self.starts[5]..self.starts[5] + self.rows * PATCH_BYTES]
     }
 
     /// The metadata of row `row` (caller checks `row < len`).
     pub fn meta_of(&self, row: usize) -> PatchMeta {
         PatchMeta {
-            label: self.labels.value(row),
-            point_id: self.point_ids.value(row),
-            image_id: self.image_ids.value(row),
-            x: self.xs.value(row),
-            y: self.ys.value(row),
+            label: self.label(row),
+            point_id: u64::from_le_bytes(self.field(1, row)),
+            image_id: u32::from_le_bytes(self.field(2, row)),
+            x: f32::from_le_bytes(self.field(3, row)),
+            y: f32::from_le_bytes(self.field(4, row)),
         }
     }
 }
 
-/// Decodes and checks a shard held in `buf` (SPEC.md §3.3): magic, footer, exact schema, one
-/// record batch, aligned buffers (so nothing is copied), no nulls, `expected_rows` rows, labels in
-/// `first_label .. first_label + labels` in (label, image_id) order, finite coordinates.
+/// Decodes and checks a shard held in `data` (SPEC.md §3.3): the size and every metadata byte
+/// are those of the template for `expected_rows` rows, padding is zero, and the rows hold labels
+/// in `first_label .. first_label + labels` in (label, image_id) order with finite centres.
 pub fn decode_shard(
     id: &str,
-    buf: Buffer,
+    data: Bytes,
     expected_rows: u64,
     first_label: u64,
     labels: u64,
@@ -170,101 +234,45 @@ pub fn decode_shard(
         path: None,
         reason,
     };
-    let len = buf.len();
-    if len < 18 || &buf[..6] != b"ARROW1" {
+    let rows = usize::try_from(expected_rows).ok();
+    let (starts, body, size) = rows
+        .and_then(layout)
+        .ok_or_else(|| bad(format!("{expected_rows} rows do not fit in memory")))?;
+    // Invariant: `layout` succeeded for this `rows`.
+    let rows = rows.expect("checked above");
+    if data.len() != size {
         return Err(bad(format!(
-            "{len} bytes without the leading ARROW1 magic: not an Arrow IPC file (truncated?)"
+            "{} bytes: a shard of {rows} rows is {size} bytes (SPEC.md §3.2)",
+            data.len()
         )));
     }
-    let mut trailer = [0u8; 10];
-    trailer.copy_from_slice(&buf[len - 10..]);
-    let footer_len =
-        read_footer_length(trailer).map_err(|e| bad(format!("trailer: {e} (truncated?)")))?;
-    if footer_len > len - 18 {
+    let (header, tail) = frame(rows, &starts, body);
+    let first_difference =
+        |have: &[u8], want: &[u8]| have.iter().zip(want).position(|(a, b)| a != b);
+    if let Some(at) = first_difference(&data[..header.len()], &header) {
         return Err(bad(format!(
-            "footer length {footer_len} exceeds file size {len}"
+            "byte {at} differs from the Arrow metadata of the shard template for {rows} rows (SPEC.md §3.2): not a shard, or another schema or layout"
         )));
     }
-    let footer_bytes = &buf[len - 10 - footer_len..len - 10];
-    let footer =
-        arrow_ipc::root_as_footer(footer_bytes).map_err(|e| bad(format!("footer: {e}")))?;
-    let fb_schema = footer
-        .schema()
-        .ok_or_else(|| bad("footer has no schema".into()))?;
-    let schema =
-        arrow_ipc::convert::try_fb_to_schema(fb_schema).map_err(|e| bad(format!("schema: {e}")))?;
-    let expected = shard_schema();
-    if schema.fields() != expected.fields() {
+    let tail_start = size - tail.len();
+    if let Some(at) = first_difference(&data[tail_start..], &tail) {
         return Err(bad(format!(
-            "schema {schema:?} differs from the shard schema (SPEC.md §3.1)"
+            "byte {} (in the Arrow footer) differs from the shard template for {rows} rows (SPEC.md §3.2)",
+            tail_start + at
         )));
     }
-    if footer.dictionaries().is_some_and(|d| !d.is_empty()) {
-        return Err(bad("dictionary batches are not allowed".into()));
-    }
-    let blocks = footer
-        .recordBatches()
-        .ok_or_else(|| bad("footer lists no record batches".into()))?;
-    if blocks.len() != 1 {
-        return Err(bad(format!(
-            "{} record batches: a shard holds exactly one",
-            blocks.len()
-        )));
-    }
-    let block = blocks.get(0);
-    let (offset, meta_len, body_len) = (block.offset(), block.metaDataLength(), block.bodyLength());
-    let end = offset
-        .checked_add(i64::from(meta_len))
-        .and_then(|e| e.checked_add(body_len));
-    let in_bounds = offset >= 8
-        && meta_len >= 0
-        && body_len >= 0
-        && end.is_some_and(|e| e <= (len - 10 - footer_len) as i64);
-    if !in_bounds {
-        return Err(bad(format!("record batch block (offset {offset}, metadata {meta_len}, body {body_len}) lies outside the file")));
-    }
-    let block_len = meta_len as usize + body_len as usize;
-    let data = buf.slice_with_length(offset as usize, block_len);
-    let decoder = FileDecoder::new(expected.clone(), footer.version()).with_require_alignment(true);
-    let batch = decoder
-        .read_record_batch(block, &data)
-        .map_err(|e| bad(format!("record batch: {e}")))?
-        .ok_or_else(|| bad("record batch block holds no batch".into()))?;
-    if batch.num_rows() as u64 != expected_rows {
-        return Err(bad(format!(
-            "{} rows, manifest declares {expected_rows}",
-            batch.num_rows()
-        )));
-    }
-    for (i, col) in batch.columns().iter().enumerate() {
-        if col.null_count() != 0 {
+    for c in 0..5 {
+        let (end, next) = (starts[c] + rows * WIDTHS[c], starts[c + 1]);
+        if let Some(at) = data[end..next].iter().position(|&b| b != 0) {
             return Err(bad(format!(
-                "column {:?} has {} nulls",
-                expected.field(i).name(),
-                col.null_count()
+                "byte {}: padding after column {c} is not zero",
+                end + at
             )));
         }
     }
-    let col = |i: usize| batch.column(i).clone();
-    // Invariant: the decoder built the batch against `expected`, so the downcasts match.
-    let columns = ShardColumns {
-        labels: downcast::<UInt32Array>(&col(0)),
-        point_ids: downcast::<UInt64Array>(&col(1)),
-        image_ids: downcast::<UInt32Array>(&col(2)),
-        xs: downcast::<Float32Array>(&col(3)),
-        ys: downcast::<Float32Array>(&col(4)),
-        pixels: downcast::<FixedSizeBinaryArray>(&col(5)),
-    };
+    let columns = ShardColumns { data, rows, starts };
     check_rows(&columns, first_label, labels).map_err(bad)?;
     Ok(columns)
-}
-
-fn downcast<T: Array + Clone + 'static>(array: &arrow_array::ArrayRef) -> T {
-    array
-        .as_any()
-        .downcast_ref::<T>()
-        .expect("column type fixed by the shard schema")
-        .clone()
 }
 
 fn check_rows(c: &ShardColumns, first_label: u64, labels: u64) -> std::result::Result<(), String> {
@@ -273,13 +281,14 @@ fn check_rows(c: &ShardColumns, first_label: u64, labels: u64) -> std::result::R
         .filter(|&e| e <= u64::from(u32::MAX) + 1)
         .ok_or_else(|| {
             format!(
-                "first_label {first_label} + labels {labels}: beyond the u32 labels of format 1"
+                "first_label {first_label} + labels {labels}: beyond the u32 labels of format 2"
             )
         })?;
     let mut previous: Option<(u32, u32)> = None;
     let mut distinct = 0u64;
     for row in 0..c.len() {
-        let key = (c.labels.value(row), c.image_ids.value(row));
+        let meta = c.meta_of(row);
+        let key = (meta.label, meta.image_id);
         let label = u64::from(key.0);
         if label < first_label || label >= end_label {
             return Err(format!(
@@ -296,7 +305,7 @@ fn check_rows(c: &ShardColumns, first_label: u64, labels: u64) -> std::result::R
             _ => distinct += 1,
         }
         previous = Some(key);
-        let (x, y) = (c.xs.value(row), c.ys.value(row));
+        let (x, y) = (meta.x, meta.y);
         if !x.is_finite() || !y.is_finite() {
             return Err(format!("row {row}: patch centre ({x}, {y}) is not finite"));
         }

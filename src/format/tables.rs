@@ -1,24 +1,11 @@
-//! The metadata tables of a version (SPEC.md §4), stored as Parquet with zstd.
+//! The metadata tables of a version (SPEC.md §4), stored as canonical Parquet (§4.0).
 //!
-//! Each table has a fixed Arrow schema; readers look columns up by name and type, so a later
-//! minor format may append columns without breaking this reader.
-
-use std::sync::Arc;
-
-use arrow_array::builder::{Float64Builder, ListBuilder};
-use arrow_array::cast::AsArray;
-use arrow_array::types::{
-    ArrowPrimitiveType, Float32Type, Float64Type, Int32Type, UInt32Type, UInt64Type, UInt8Type,
-};
-use arrow_array::{Array, ArrayRef, BooleanArray, PrimitiveArray, RecordBatch, StringArray};
-use arrow_schema::{DataType, Field, Schema};
-use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
-use parquet::arrow::{ArrowWriter, ProjectionMask};
-use parquet::basic::{Compression, ZstdLevel};
-use parquet::file::properties::WriterProperties;
+//! Each table has fixed columns; readers look columns up by name and type, so a later minor
+//! format may append columns without breaking this reader.
 
 use super::id::{ObjectKind, TableKind};
-use crate::error::{BoxError, Error, Result};
+use super::parquet::{self, Column, ColumnType, Table};
+use crate::error::{Error, Result};
 
 /// Whether a subject produced patches.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -137,115 +124,115 @@ pub struct PairRow {
     pub is_match: bool,
 }
 
-fn field(name: &str, dt: DataType) -> Field {
-    Field::new(name, dt, false)
+/// The columns of a table kind, exactly as written (names and types, in order).
+pub fn table_schema(kind: TableKind) -> &'static [(&'static str, ColumnType)] {
+    use ColumnType::*;
+    match kind {
+        TableKind::Subjects => &[
+            ("id", Utf8),
+            ("status", Utf8),
+            ("reason", NullableUtf8),
+            ("split", Utf8),
+            ("n_images", UInt32),
+            ("n_points", UInt32),
+            ("n_patches", UInt64),
+        ],
+        TableKind::Cameras => &[
+            ("subject", Utf8),
+            ("image_id", UInt32),
+            ("name", Utf8),
+            ("model_id", Int32),
+            ("model_name", Utf8),
+            ("width", UInt64),
+            ("height", UInt64),
+            ("params", ListFloat64),
+            ("qw", Float64),
+            ("qx", Float64),
+            ("qy", Float64),
+            ("qz", Float64),
+            ("tx", Float64),
+            ("ty", Float64),
+            ("tz", Float64),
+        ],
+        TableKind::Points => &[
+            ("subject", Utf8),
+            ("point_id", UInt64),
+            ("label", UInt32),
+            ("x", Float64),
+            ("y", Float64),
+            ("z", Float64),
+            ("nx", Float32),
+            ("ny", Float32),
+            ("nz", Float32),
+            ("r", UInt8),
+            ("g", UInt8),
+            ("b", UInt8),
+            ("n_views", UInt32),
+            ("anchor_dist_px", Float32),
+        ],
+        TableKind::Pairs | TableKind::PairsHard => {
+            &[("patch_a", UInt32), ("patch_b", UInt32), ("is_match", Bool)]
+        }
+    }
 }
 
-/// The Arrow schema of a table kind, exactly as written.
-pub fn table_schema(kind: TableKind) -> Schema {
-    use DataType::*;
-    let fields = match kind {
-        TableKind::Subjects => vec![
-            field("id", Utf8),
-            field("status", Utf8),
-            Field::new("reason", Utf8, true),
-            field("split", Utf8),
-            field("n_images", UInt32),
-            field("n_points", UInt32),
-            field("n_patches", UInt64),
-        ],
-        TableKind::Cameras => vec![
-            field("subject", Utf8),
-            field("image_id", UInt32),
-            field("name", Utf8),
-            field("model_id", Int32),
-            field("model_name", Utf8),
-            field("width", UInt64),
-            field("height", UInt64),
-            field("params", List(Arc::new(Field::new("item", Float64, true)))),
-            field("qw", Float64),
-            field("qx", Float64),
-            field("qy", Float64),
-            field("qz", Float64),
-            field("tx", Float64),
-            field("ty", Float64),
-            field("tz", Float64),
-        ],
-        TableKind::Points => vec![
-            field("subject", Utf8),
-            field("point_id", UInt64),
-            field("label", UInt32),
-            field("x", Float64),
-            field("y", Float64),
-            field("z", Float64),
-            field("nx", Float32),
-            field("ny", Float32),
-            field("nz", Float32),
-            field("r", UInt8),
-            field("g", UInt8),
-            field("b", UInt8),
-            field("n_views", UInt32),
-            field("anchor_dist_px", Float32),
-        ],
-        TableKind::Pairs | TableKind::PairsHard => vec![
-            field("patch_a", UInt32),
-            field("patch_b", UInt32),
-            field("is_match", Boolean),
-        ],
+fn strings<'a>(it: impl Iterator<Item = &'a str>) -> Column {
+    Column::Utf8(it.map(str::to_string).collect())
+}
+
+/// Encodes `columns` (in `kind`'s schema order) as the canonical Parquet bytes of a table.
+fn encode(kind: TableKind, columns: Vec<Column>) -> Result<Vec<u8>> {
+    let schema = table_schema(kind);
+    debug_assert!(columns
+        .iter()
+        .map(Column::column_type)
+        .eq(schema.iter().map(|c| c.1)));
+    let table = Table {
+        columns: schema
+            .iter()
+            .map(|(n, _)| n.to_string())
+            .zip(columns)
+            .collect(),
     };
-    Schema::new(fields)
+    parquet::encode(&table)
+        .map_err(|e| Error::encode(ObjectKind::Table(kind).as_str(), "<memory>", e))
 }
 
-fn strings<'a>(it: impl Iterator<Item = &'a str>) -> ArrayRef {
-    Arc::new(StringArray::from_iter_values(it))
-}
-
-fn prim<T: ArrowPrimitiveType>(it: impl Iterator<Item = T::Native>) -> ArrayRef {
-    Arc::new(PrimitiveArray::<T>::from_iter_values(it))
-}
-
-/// Encodes subject rows.
-pub fn subjects_batch(rows: &[SubjectRow]) -> Result<RecordBatch> {
+/// The canonical bytes of `table:subjects`.
+pub fn encode_subjects(rows: &[SubjectRow]) -> Result<Vec<u8>> {
     let status = |r: &SubjectRow| match r.status {
         SubjectStatus::Ok => "ok",
         SubjectStatus::Failed => "failed",
     };
-    make_batch(
+    encode(
         TableKind::Subjects,
         vec![
             strings(rows.iter().map(|r| r.id.as_str())),
             strings(rows.iter().map(status)),
-            Arc::new(StringArray::from_iter(
-                rows.iter().map(|r| r.reason.as_deref()),
-            )),
+            Column::NullableUtf8(rows.iter().map(|r| r.reason.clone()).collect()),
             strings(rows.iter().map(|r| r.split.as_str())),
-            prim::<UInt32Type>(rows.iter().map(|r| r.n_images)),
-            prim::<UInt32Type>(rows.iter().map(|r| r.n_points)),
-            prim::<UInt64Type>(rows.iter().map(|r| r.n_patches)),
+            Column::UInt32(rows.iter().map(|r| r.n_images).collect()),
+            Column::UInt32(rows.iter().map(|r| r.n_points).collect()),
+            Column::UInt64(rows.iter().map(|r| r.n_patches).collect()),
         ],
     )
 }
 
-/// Encodes camera rows.
-pub fn cameras_batch(rows: &[CameraRow]) -> Result<RecordBatch> {
-    let mut params = ListBuilder::new(Float64Builder::new());
-    for r in rows {
-        params.values().append_slice(&r.params);
-        params.append(true);
-    }
-    let q = |i: usize| prim::<Float64Type>(rows.iter().map(move |r| r.qvec[i]));
-    let t = |i: usize| prim::<Float64Type>(rows.iter().map(move |r| r.tvec[i]));
-    make_batch(
+/// The canonical bytes of `table:cameras`.
+pub fn encode_cameras(rows: &[CameraRow]) -> Result<Vec<u8>> {
+    let q = |i: usize| Column::Float64(rows.iter().map(|r| r.qvec[i]).collect());
+    let t = |i: usize| Column::Float64(rows.iter().map(|r| r.tvec[i]).collect());
+    encode(
         TableKind::Cameras,
         vec![
             strings(rows.iter().map(|r| r.subject.as_str())),
-            prim::<UInt32Type>(rows.iter().map(|r| r.image_id)),
+            Column::UInt32(rows.iter().map(|r| r.image_id).collect()),
             strings(rows.iter().map(|r| r.name.as_str())),
-            prim::<Int32Type>(rows.iter().map(|r| r.model_id)),
+            Column::Int32(rows.iter().map(|r| r.model_id).collect()),
             strings(rows.iter().map(|r| r.model_name.as_str())),
-            prim::<UInt64Type>(rows.iter().map(|r| r.width)),
-            prim::<UInt64Type>(rows.iter().map(|r| r.height)),
-            Arc::new(params.finish()),
+            Column::UInt64(rows.iter().map(|r| r.width).collect()),
+            Column::UInt64(rows.iter().map(|r| r.height).collect()),
+            Column::ListFloat64(rows.iter().map(|r| r.params.clone()).collect()),
             q(0),
             q(1),
             q(2),
@@ -257,17 +244,17 @@ pub fn cameras_batch(rows: &[CameraRow]) -> Result<RecordBatch> {
     )
 }
 
-/// Encodes point rows.
-pub fn points_batch(rows: &[PointRow]) -> Result<RecordBatch> {
-    let xyz = |i: usize| prim::<Float64Type>(rows.iter().map(move |r| r.xyz[i]));
-    let n = |i: usize| prim::<Float32Type>(rows.iter().map(move |r| r.normal[i]));
-    let c = |i: usize| prim::<UInt8Type>(rows.iter().map(move |r| r.rgb[i]));
-    make_batch(
+/// The canonical bytes of `table:points`.
+pub fn encode_points(rows: &[PointRow]) -> Result<Vec<u8>> {
+    let xyz = |i: usize| Column::Float64(rows.iter().map(|r| r.xyz[i]).collect());
+    let n = |i: usize| Column::Float32(rows.iter().map(|r| r.normal[i]).collect());
+    let c = |i: usize| Column::UInt8(rows.iter().map(|r| r.rgb[i]).collect());
+    encode(
         TableKind::Points,
         vec![
             strings(rows.iter().map(|r| r.subject.as_str())),
-            prim::<UInt64Type>(rows.iter().map(|r| r.point_id)),
-            prim::<UInt32Type>(rows.iter().map(|r| r.label)),
+            Column::UInt64(rows.iter().map(|r| r.point_id).collect()),
+            Column::UInt32(rows.iter().map(|r| r.label).collect()),
             xyz(0),
             xyz(1),
             xyz(2),
@@ -277,216 +264,124 @@ pub fn points_batch(rows: &[PointRow]) -> Result<RecordBatch> {
             c(0),
             c(1),
             c(2),
-            prim::<UInt32Type>(rows.iter().map(|r| r.n_views)),
-            prim::<Float32Type>(rows.iter().map(|r| r.anchor_dist_px)),
+            Column::UInt32(rows.iter().map(|r| r.n_views).collect()),
+            Column::Float32(rows.iter().map(|r| r.anchor_dist_px).collect()),
         ],
     )
 }
 
-/// Encodes pair rows as `table:pairs`.
-pub fn pairs_batch(rows: &[PairRow]) -> Result<RecordBatch> {
-    pairs_batch_as(TableKind::Pairs, rows)
-}
-
-/// Encodes pair rows as `kind` (`Pairs` or `PairsHard`, which share one schema).
-pub fn pairs_batch_as(kind: TableKind, rows: &[PairRow]) -> Result<RecordBatch> {
-    make_batch(
+/// The canonical bytes of pair rows as `kind` (`Pairs` or `PairsHard`, which share a schema).
+pub fn encode_pairs(kind: TableKind, rows: &[PairRow]) -> Result<Vec<u8>> {
+    encode(
         kind,
         vec![
-            prim::<UInt32Type>(rows.iter().map(|r| r.patch_a)),
-            prim::<UInt32Type>(rows.iter().map(|r| r.patch_b)),
-            Arc::new(BooleanArray::from_iter(
-                rows.iter().map(|r| Some(r.is_match)),
-            )),
+            Column::UInt32(rows.iter().map(|r| r.patch_a).collect()),
+            Column::UInt32(rows.iter().map(|r| r.patch_b).collect()),
+            Column::Bool(rows.iter().map(|r| r.is_match).collect()),
         ],
     )
 }
 
-fn make_batch(kind: TableKind, columns: Vec<ArrayRef>) -> Result<RecordBatch> {
-    RecordBatch::try_new(Arc::new(table_schema(kind)), columns)
-        .map_err(|e| Error::encode(ObjectKind::Table(kind).as_str(), "<memory>", e))
-}
-
-/// Writes a batch as a Parquet file with the format's fixed writer settings (zstd level 3, one
-/// row group per 1 Mi rows, `created_by = "porepatch"`), so equal rows give equal bytes.
-pub fn write_parquet(kind: TableKind, batch: &RecordBatch) -> Result<Vec<u8>> {
-    let err = |e: parquet::errors::ParquetError| {
-        Error::encode(ObjectKind::Table(kind).as_str(), "<memory>", e)
-    };
-    // Invariant: 3 is inside zstd's level range.
-    let level = ZstdLevel::try_new(3).expect("zstd level 3 is valid");
-    let props = WriterProperties::builder()
-        .set_compression(Compression::ZSTD(level))
-        .set_created_by("porepatch".to_string())
-        .set_max_row_group_row_count(Some(1 << 20))
-        .build();
-    let mut out = Vec::new();
-    let mut writer = ArrowWriter::try_new(&mut out, batch.schema(), Some(props)).map_err(err)?;
-    writer.write(batch).map_err(err)?;
-    writer.close().map_err(err)?;
-    Ok(out)
-}
-
-/// The columns of a Parquet table read back, concatenated across row groups.
+/// A decoded table object.
 pub struct TableData {
     id: String,
     kind: TableKind,
-    batches: Vec<RecordBatch>,
-    rows: usize,
+    table: Table,
 }
 
-/// Reads the named columns (all when `columns` is `None`) of a table object's bytes.
-pub fn read_parquet(
-    id: &str,
-    kind: TableKind,
-    bytes: Vec<u8>,
-    columns: Option<&[&str]>,
-) -> Result<TableData> {
-    let bad = |reason: String| Error::table(id, ObjectKind::Table(kind).as_str(), reason);
-    let broken = |what: &str, e: BoxError| decode_error(id, kind, what, e);
-    let builder = ParquetRecordBatchReaderBuilder::try_new(bytes::Bytes::from(bytes))
-        .map_err(|e| broken("not a readable Parquet file", e.into()))?;
-    let mut builder = builder;
-    if let Some(names) = columns {
-        let schema = builder.schema().clone();
-        let mut roots = Vec::new();
-        for name in names {
-            let idx = schema
-                .index_of(name)
-                .map_err(|_| bad(format!("missing column {name:?}")))?;
-            roots.push(idx);
-        }
-        let mask = ProjectionMask::roots(builder.parquet_schema(), roots);
-        builder = builder.with_projection(mask);
-    }
-    let reader = builder
-        .with_batch_size(64 * 1024)
-        .build()
-        .map_err(|e| broken("reader", e.into()))?;
-    let mut batches = Vec::new();
-    let mut rows = 0;
-    for batch in reader {
-        let batch = batch.map_err(|e| broken("decoding", e.into()))?;
-        rows += batch.num_rows();
-        batches.push(batch);
-    }
-    Ok(TableData {
+/// Decodes the bytes of table object `id` of `kind` (SPEC.md §4.0): canonical Parquet holding
+/// at least `kind`'s columns with their types (a later minor format may append columns).
+pub fn decode_table(id: &str, kind: TableKind, bytes: &[u8]) -> Result<TableData> {
+    let table = parquet::decode(bytes)
+        .map_err(|reason| Error::table(id, ObjectKind::Table(kind).as_str(), reason))?;
+    let data = TableData {
         id: id.to_string(),
         kind,
-        batches,
-        rows,
-    })
-}
-
-/// A table whose bytes did not decode; the decoder's error stays the source.
-fn decode_error(id: &str, kind: TableKind, what: &str, e: BoxError) -> Error {
-    Error::InvalidTable {
-        id: id.to_string(),
-        kind: ObjectKind::Table(kind).as_str().to_string(),
-        reason: format!("{what}: {e}"),
-        source: Some(e),
+        table,
+    };
+    for (name, ty) in table_schema(kind) {
+        data.column(name, *ty)?;
     }
+    Ok(data)
 }
 
 impl TableData {
     /// Number of rows.
     pub fn rows(&self) -> usize {
-        self.rows
+        self.table.rows()
     }
 
     fn bad(&self, reason: String) -> Error {
         Error::table(&self.id, ObjectKind::Table(self.kind).as_str(), reason)
     }
 
-    fn column(&self, batch: &RecordBatch, name: &str, dt: &DataType) -> Result<ArrayRef> {
-        let col = batch
-            .column_by_name(name)
+    fn column(&self, name: &str, ty: ColumnType) -> Result<&Column> {
+        let (_, col) = self
+            .table
+            .columns
+            .iter()
+            .find(|(n, _)| n == name)
             .ok_or_else(|| self.bad(format!("missing column {name:?}")))?;
-        if col.data_type() != dt {
+        if col.column_type() != ty {
             return Err(self.bad(format!(
-                "column {name:?} has type {}, expected {dt}",
-                col.data_type()
+                "column {name:?} has type {}{}, expected {}{}",
+                col.column_type().name(),
+                if col.column_type().nullable() {
+                    " (nullable)"
+                } else {
+                    ""
+                },
+                ty.name(),
+                if ty.nullable() { " (nullable)" } else { "" },
             )));
         }
-        Ok(col.clone())
+        Ok(col)
     }
+}
 
-    /// A non-null primitive column.
-    pub fn primitive<T: ArrowPrimitiveType>(&self, name: &str) -> Result<Vec<T::Native>> {
-        let mut out = Vec::with_capacity(self.rows);
-        for batch in &self.batches {
-            let col = self.column(batch, name, &T::DATA_TYPE)?;
-            let arr = col.as_primitive::<T>();
-            if arr.null_count() > 0 {
-                return Err(self.bad(format!("column {name:?} has nulls")));
-            }
-            out.extend_from_slice(arr.values());
-        }
-        Ok(out)
-    }
-
-    /// A string column; nulls allowed only when `nullable`.
-    pub fn strings(&self, name: &str, nullable: bool) -> Result<Vec<Option<String>>> {
-        let mut out = Vec::with_capacity(self.rows);
-        for batch in &self.batches {
-            let col = self.column(batch, name, &DataType::Utf8)?;
-            let arr = col.as_string::<i32>();
-            if !nullable && arr.null_count() > 0 {
-                return Err(self.bad(format!("column {name:?} has nulls")));
-            }
-            out.extend(arr.iter().map(|v| v.map(str::to_string)));
-        }
-        Ok(out)
-    }
-
-    fn required_strings(&self, name: &str) -> Result<Vec<String>> {
-        Ok(self.strings(name, false)?.into_iter().flatten().collect())
-    }
-
-    /// A boolean column.
-    pub fn booleans(&self, name: &str) -> Result<Vec<bool>> {
-        let mut out = Vec::with_capacity(self.rows);
-        for batch in &self.batches {
-            let col = self.column(batch, name, &DataType::Boolean)?;
-            let arr = col.as_boolean();
-            if arr.null_count() > 0 {
-                return Err(self.bad(format!("column {name:?} has nulls")));
-            }
-            out.extend(arr.values().iter());
-        }
-        Ok(out)
-    }
-
-    /// A list-of-f64 column.
-    pub fn f64_lists(&self, name: &str) -> Result<Vec<Vec<f64>>> {
-        let dt = DataType::List(Arc::new(Field::new("item", DataType::Float64, true)));
-        let mut out = Vec::with_capacity(self.rows);
-        for batch in &self.batches {
-            let col = self.column(batch, name, &dt)?;
-            let list = col.as_list::<i32>();
-            for i in 0..list.len() {
-                let values = list.value(i);
-                let values = values.as_primitive::<Float64Type>();
-                if list.is_null(i) || values.null_count() > 0 {
-                    return Err(self.bad(format!("column {name:?} row {i} has nulls")));
+/// Typed column getters: `$name(column)` borrows a column of `$ty` (an error names the table,
+/// the column and both types when it is missing or of another type).
+macro_rules! getters {
+    ($($name:ident: $ty:ident => $out:ty;)*) => {
+        impl TableData {
+            $(
+                #[doc = concat!("A `", stringify!($ty), "` column.")]
+                pub fn $name(&self, name: &str) -> Result<&[$out]> {
+                    match self.column(name, ColumnType::$ty)? {
+                        Column::$ty(v) => Ok(v),
+                        _ => unreachable!("column() checked the type"),
+                    }
                 }
-                out.push(values.values().to_vec());
-            }
+            )*
         }
-        Ok(out)
-    }
+    };
+}
 
+getters! {
+    utf8s: Utf8 => String;
+    nullable_utf8s: NullableUtf8 => Option<String>;
+    bools: Bool => bool;
+    u8s: UInt8 => u8;
+    u32s: UInt32 => u32;
+    i32s: Int32 => i32;
+    u64s: UInt64 => u64;
+    f32s: Float32 => f32;
+    f64s: Float64 => f64;
+    f64_lists: ListFloat64 => Vec<f64>;
+}
+
+impl TableData {
     /// Decodes `table:subjects`.
     pub fn subjects(&self) -> Result<Vec<SubjectRow>> {
-        let ids = self.required_strings("id")?;
-        let status = self.required_strings("status")?;
-        let reason = self.strings("reason", true)?;
-        let split = self.required_strings("split")?;
-        let n_images = self.primitive::<UInt32Type>("n_images")?;
-        let n_points = self.primitive::<UInt32Type>("n_points")?;
-        let n_patches = self.primitive::<UInt64Type>("n_patches")?;
+        let ids = self.utf8s("id")?;
+        let status = self.utf8s("status")?;
+        let reason = self.nullable_utf8s("reason")?;
+        let split = self.utf8s("split")?;
+        let n_images = self.u32s("n_images")?;
+        let n_points = self.u32s("n_points")?;
+        let n_patches = self.u64s("n_patches")?;
         let mut out = Vec::with_capacity(ids.len());
-        for (i, id) in ids.into_iter().enumerate() {
+        for (i, id) in ids.iter().enumerate() {
             let status = match status[i].as_str() {
                 "ok" => SubjectStatus::Ok,
                 "failed" => SubjectStatus::Failed,
@@ -501,7 +396,7 @@ impl TableData {
                 ))
             })?;
             out.push(SubjectRow {
-                id,
+                id: id.clone(),
                 status,
                 reason: reason[i].clone(),
                 split,
@@ -515,15 +410,15 @@ impl TableData {
 
     /// Decodes `table:cameras`.
     pub fn cameras(&self) -> Result<Vec<CameraRow>> {
-        let subject = self.required_strings("subject")?;
-        let image_id = self.primitive::<UInt32Type>("image_id")?;
-        let name = self.required_strings("name")?;
-        let model_id = self.primitive::<Int32Type>("model_id")?;
-        let model_name = self.required_strings("model_name")?;
-        let width = self.primitive::<UInt64Type>("width")?;
-        let height = self.primitive::<UInt64Type>("height")?;
+        let subject = self.utf8s("subject")?;
+        let image_id = self.u32s("image_id")?;
+        let name = self.utf8s("name")?;
+        let model_id = self.i32s("model_id")?;
+        let model_name = self.utf8s("model_name")?;
+        let width = self.u64s("width")?;
+        let height = self.u64s("height")?;
         let params = self.f64_lists("params")?;
-        let f = |n: &str| self.primitive::<Float64Type>(n);
+        let f = |n: &str| self.f64s(n);
         let (qw, qx, qy, qz) = (f("qw")?, f("qx")?, f("qy")?, f("qz")?);
         let (tx, ty, tz) = (f("tx")?, f("ty")?, f("tz")?);
         Ok((0..subject.len())
@@ -544,16 +439,16 @@ impl TableData {
 
     /// Decodes `table:points`.
     pub fn points(&self) -> Result<Vec<PointRow>> {
-        let subject = self.required_strings("subject")?;
-        let point_id = self.primitive::<UInt64Type>("point_id")?;
-        let label = self.primitive::<UInt32Type>("label")?;
-        let f64s = |n: &str| self.primitive::<Float64Type>(n);
-        let f32s = |n: &str| self.primitive::<Float32Type>(n);
-        let u8s = |n: &str| self.primitive::<UInt8Type>(n);
+        let subject = self.utf8s("subject")?;
+        let point_id = self.u64s("point_id")?;
+        let label = self.u32s("label")?;
+        let f64s = |n: &str| self.f64s(n);
+        let f32s = |n: &str| self.f32s(n);
+        let u8s = |n: &str| self.u8s(n);
         let (x, y, z) = (f64s("x")?, f64s("y")?, f64s("z")?);
         let (nx, ny, nz) = (f32s("nx")?, f32s("ny")?, f32s("nz")?);
         let (r, g, b) = (u8s("r")?, u8s("g")?, u8s("b")?);
-        let n_views = self.primitive::<UInt32Type>("n_views")?;
+        let n_views = self.u32s("n_views")?;
         let anchor = f32s("anchor_dist_px")?;
         Ok((0..subject.len())
             .map(|i| PointRow {
@@ -571,9 +466,9 @@ impl TableData {
 
     /// Decodes `table:pairs` or `table:pairs_hard`.
     pub fn pairs(&self) -> Result<Vec<PairRow>> {
-        let a = self.primitive::<UInt32Type>("patch_a")?;
-        let b = self.primitive::<UInt32Type>("patch_b")?;
-        let m = self.booleans("is_match")?;
+        let a = self.u32s("patch_a")?;
+        let b = self.u32s("patch_b")?;
+        let m = self.bools("is_match")?;
         Ok((0..a.len())
             .map(|i| PairRow {
                 patch_a: a[i],

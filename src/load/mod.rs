@@ -7,11 +7,9 @@ mod view;
 
 use std::fs::File;
 use std::ops::Range;
-use std::ptr::NonNull;
-use std::sync::{Arc, OnceLock};
+use std::sync::OnceLock;
 
-use arrow_array::types::UInt32Type;
-use arrow_buffer::Buffer;
+use bytes::Bytes;
 
 pub use gather::Normalize;
 pub use verify::verify_store;
@@ -20,7 +18,7 @@ pub use view::View;
 use crate::error::{Error, Result};
 use crate::format::manifest::{Manifest, ObjectRef};
 use crate::format::shard::{decode_shard, ShardColumns};
-use crate::format::tables::{read_parquet, TableData};
+use crate::format::tables::{decode_table, TableData};
 use crate::format::{
     CameraRow, ObjectKind, PairRow, PatchMeta, PointRow, Split, SubjectRow, SubjectStatus,
     TableKind, VersionId, PATCH_BYTES,
@@ -104,25 +102,15 @@ impl std::fmt::Debug for Dataset {
 }
 
 /// Reads one of the tables every version has (SPEC.md §5.3).
-fn required_table(
-    store: &Store,
-    manifest: &Manifest,
-    kind: TableKind,
-    columns: Option<&[&str]>,
-) -> Result<TableData> {
-    table(store, manifest, kind, columns)?.ok_or_else(|| Error::InvalidManifest {
+fn required_table(store: &Store, manifest: &Manifest, kind: TableKind) -> Result<TableData> {
+    table(store, manifest, kind)?.ok_or_else(|| Error::InvalidManifest {
         id: format!("{} (dataset {:?})", manifest.label, manifest.dataset),
         reason: format!("tables.{} is missing", kind.name()),
     })
 }
 
 /// Reads table `kind`; `Ok(None)` when the version has no such (optional) table.
-fn table(
-    store: &Store,
-    manifest: &Manifest,
-    kind: TableKind,
-    columns: Option<&[&str]>,
-) -> Result<Option<TableData>> {
+fn table(store: &Store, manifest: &Manifest, kind: TableKind) -> Result<Option<TableData>> {
     let Some(t) = manifest.tables.get(kind) else {
         return Ok(None);
     };
@@ -132,7 +120,7 @@ fn table(
         Some(t.raw_size),
         crate::store::MAX_TABLE_BYTES,
     )?;
-    let data = read_parquet(&t.id.to_hex(), kind, bytes, columns)?;
+    let data = decode_table(&t.id.to_hex(), kind, &bytes)?;
     if data.rows() as u64 != t.rows {
         return Err(Error::table(
             t.id.to_hex(),
@@ -153,15 +141,10 @@ impl Dataset {
     pub fn open_with(store: &Store, name_or_id: &str, options: OpenOptions) -> Result<Self> {
         let id = store.resolve(name_or_id)?;
         let manifest = store.manifest(&id)?;
-        let subjects = required_table(store, &manifest, TableKind::Subjects, None)?.subjects()?;
-        let points = required_table(
-            store,
-            &manifest,
-            TableKind::Points,
-            Some(&["label", "n_views"]),
-        )?;
-        let labels = points.primitive::<UInt32Type>("label")?;
-        let n_views = points.primitive::<UInt32Type>("n_views")?;
+        let subjects = required_table(store, &manifest, TableKind::Subjects)?.subjects()?;
+        let points = required_table(store, &manifest, TableKind::Points)?;
+        let labels = points.u32s("label")?;
+        let n_views = points.u32s("n_views")?;
         let points_ref = &manifest.tables.points;
         let bad_points = |reason: String| {
             Error::table(points_ref.id.to_hex(), points_ref.kind.to_string(), reason)
@@ -169,7 +152,7 @@ impl Dataset {
         let mut label_offsets = Vec::with_capacity(labels.len() + 1);
         label_offsets.push(0u32);
         let mut total = 0u64;
-        for (row, (&label, &n)) in labels.iter().zip(&n_views).enumerate() {
+        for (row, (&label, &n)) in labels.iter().zip(n_views).enumerate() {
             if label as usize != row {
                 return Err(bad_points(format!(
                     "row {row} has label {label}: labels must equal row numbers"
@@ -315,9 +298,9 @@ impl Dataset {
             Residency::Memory => {
                 // Hash the bytes served, not the file: it may change after it is read.
                 let path = self.store.raw_file(&obj, false)?;
-                let buffer = read_file_aligned(&path, r.raw_size, &r.id)?;
+                let buffer = read_file(&path, r.raw_size, &r.id)?;
                 if self.options.verify_shards {
-                    let actual = crate::format::ObjectId::of(buffer.as_slice());
+                    let actual = crate::format::ObjectId::of(&buffer);
                     if actual != r.id {
                         return Err(Error::HashMismatch {
                             id: r.id.to_hex(),
@@ -341,7 +324,7 @@ impl Dataset {
         // Rows must agree with the CSR built from the points table.
         let base = self.shard_starts[s] as usize;
         for row in 0..columns.len() {
-            let label = columns.labels.value(row) as usize;
+            let label = columns.label(row) as usize;
             let g = (base + row) as u32;
             if g < self.label_offsets[label] || g >= self.label_offsets[label + 1] {
                 return Err(Error::InvalidShard {
@@ -437,7 +420,7 @@ impl Dataset {
     }
 
     fn read_table(&self, kind: TableKind) -> Result<TableData> {
-        required_table(&self.store, &self.manifest, kind, None)
+        required_table(&self.store, &self.manifest, kind)
     }
 
     /// The points table (one row per label).
@@ -456,10 +439,10 @@ impl Dataset {
         self.check_pairs(TableKind::Pairs, pairs)
     }
 
-    /// The mined hard verification pairs (`table:pairs_hard`, format 1.1), checked against the
+    /// The mined hard verification pairs (`table:pairs_hard`, format 2.1), checked against the
     /// dataset size; `None` when the version has none.
     pub fn pairs_hard(&self) -> Result<Option<Vec<PairRow>>> {
-        match table(&self.store, &self.manifest, TableKind::PairsHard, None)? {
+        match table(&self.store, &self.manifest, TableKind::PairsHard)? {
             None => Ok(None),
             Some(data) => Ok(Some(self.check_pairs(TableKind::PairsHard, data.pairs()?)?)),
         }
@@ -506,8 +489,8 @@ impl Dataset {
     }
 }
 
-/// Memory-maps a shard file of `raw_size` bytes as an Arrow buffer.
-fn map_file(path: &std::path::Path, raw_size: u64, id: &VersionId) -> Result<Buffer> {
+/// Memory-maps a shard file of `raw_size` bytes.
+fn map_file(path: &std::path::Path, raw_size: u64, id: &VersionId) -> Result<Bytes> {
     let file = File::open(path).map_err(|e| Error::io(path, e))?;
     // SAFETY: objects are immutable once published (written to a temp file, then renamed),
     // and this crate never writes to an object path again except to replace a damaged file by
@@ -523,20 +506,11 @@ fn map_file(path: &std::path::Path, raw_size: u64, id: &VersionId) -> Result<Buf
             actual: mmap.len() as u64,
         });
     }
-    let len = mmap.len();
-    let ptr = NonNull::new(mmap.as_ptr() as *mut u8).ok_or_else(|| Error::InvalidShard {
-        id: id.to_hex(),
-        path: Some(path.to_path_buf()),
-        reason: "empty mapping".into(),
-    })?;
-    // SAFETY: `ptr` points at `len` readable bytes owned by `mmap`, which the Buffer keeps
-    // alive (Arc) for as long as any slice of it exists; the bytes are never written.
-    Ok(unsafe { Buffer::from_custom_allocation(ptr, len, Arc::new(mmap)) })
+    Ok(Bytes::from_owner(mmap))
 }
 
-/// Reads a shard file of `raw_size` bytes into a 64-byte aligned buffer (the alignment the
-/// format gives every column in a map).
-fn read_file_aligned(path: &std::path::Path, raw_size: u64, id: &VersionId) -> Result<Buffer> {
+/// Reads a shard file of `raw_size` bytes into memory.
+fn read_file(path: &std::path::Path, raw_size: u64, id: &VersionId) -> Result<Bytes> {
     use std::io::Read;
     let len = usize::try_from(raw_size).map_err(|_| Error::LimitExceeded {
         what: format!("shard {id} raw_size"),
@@ -544,9 +518,9 @@ fn read_file_aligned(path: &std::path::Path, raw_size: u64, id: &VersionId) -> R
         limit: usize::MAX as u64,
     })?;
     let mut file = File::open(path).map_err(|e| Error::io(path, e))?;
-    // MutableBuffer allocates 64-byte aligned; the size was checked against the file.
-    let mut buffer = arrow_buffer::MutableBuffer::from_len_zeroed(len);
-    file.read_exact(buffer.as_slice_mut())
+    // The size is the manifest's, checked against the file when it was mapped or verified.
+    let mut buffer = vec![0u8; len];
+    file.read_exact(&mut buffer)
         .map_err(|e| Error::io(path, e))?;
     let mut probe = [0u8; 1];
     if file.read(&mut probe).map_err(|e| Error::io(path, e))? != 0 {

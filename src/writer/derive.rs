@@ -8,8 +8,8 @@ use std::collections::BTreeMap;
 use serde_json::Value;
 
 use crate::error::{Error, Result};
-use crate::format::manifest::{created_now, TableRef, FORMAT_1_1};
-use crate::format::tables::{pairs_batch_as, write_parquet};
+use crate::format::manifest::{created_now, TableRef, FORMAT_2_1};
+use crate::format::tables::encode_pairs;
 use crate::format::{ObjectKind, PairRow, TableKind, VersionId};
 use crate::load::Dataset;
 use crate::store::Store;
@@ -25,7 +25,7 @@ pub struct DeriveOptions {
 }
 
 /// Commits a version equal to `base` plus `table:pairs_hard` = `pairs`, with `base` as its only
-/// parent and format `porepatch/1.1`. `store` must be the store `base` was opened from (the
+/// parent and format `porepatch/2.1`. `store` must be the store `base` was opened from (the
 /// new manifest references its objects). Every pair is checked: both patches in range and
 /// `is_match` equal to label equality.
 pub fn derive_with_hard_pairs(
@@ -63,13 +63,10 @@ pub fn derive_with_hard_pairs(
             store: store.root().to_path_buf(),
         });
     }
-    let bytes = write_parquet(
-        TableKind::PairsHard,
-        &pairs_batch_as(TableKind::PairsHard, pairs)?,
-    )?;
+    let bytes = encode_pairs(TableKind::PairsHard, pairs)?;
     let object = store.put(ObjectKind::Table(TableKind::PairsHard), &bytes)?;
     let mut manifest = base.manifest().clone();
-    manifest.format = FORMAT_1_1.to_string();
+    manifest.format = FORMAT_2_1.to_string();
     manifest.parents = vec![base.id()];
     manifest.created = created_now()?;
     if let Some(label) = &options.label {

@@ -22,7 +22,7 @@ use crate::format::manifest::{
     created_now, Manifest, ObjectRef, Provenance, ShardRef, Stats, TableRef, Tables, FORMAT,
 };
 use crate::format::shard::write_shard;
-use crate::format::tables::{self, write_parquet};
+use crate::format::tables;
 use crate::format::{
     CameraRow, ObjectKind, PairRow, PatchMeta, PointRow, Split, SubjectRow, SubjectStatus,
     TableKind, VersionId, PATCH_BYTES,
@@ -371,7 +371,7 @@ impl<'s> VersionWriter<'s> {
                 return Err(Error::input(
                     "version size",
                     format!("{patch_total} patches, {label_base} labels"),
-                    "format 1 indexes patches and labels with u32",
+                    "format 2 indexes patches and labels with u32",
                 ));
             }
         }
@@ -413,9 +413,8 @@ impl<'s> VersionWriter<'s> {
 
         let (subject_rows, camera_rows, point_rows, stats) = self.tables_and_stats();
         let pairs = self.make_pairs(&options.pairs, &subject_rows, patch_total)?;
-        let put_table = |kind: TableKind, batch: arrow_array::RecordBatch| -> Result<TableRef> {
-            let rows = batch.num_rows() as u64;
-            let bytes = write_parquet(kind, &batch)?;
+        let put_table = |kind: TableKind, rows: usize, bytes: Vec<u8>| -> Result<TableRef> {
+            let rows = rows as u64;
             let ObjectRef { id, kind, raw_size } = store.put(ObjectKind::Table(kind), &bytes)?;
             Ok(TableRef {
                 id,
@@ -425,10 +424,26 @@ impl<'s> VersionWriter<'s> {
             })
         };
         let tables = Tables {
-            subjects: put_table(TableKind::Subjects, tables::subjects_batch(&subject_rows)?)?,
-            cameras: put_table(TableKind::Cameras, tables::cameras_batch(&camera_rows)?)?,
-            points: put_table(TableKind::Points, tables::points_batch(&point_rows)?)?,
-            pairs: put_table(TableKind::Pairs, tables::pairs_batch(&pairs)?)?,
+            subjects: put_table(
+                TableKind::Subjects,
+                subject_rows.len(),
+                tables::encode_subjects(&subject_rows)?,
+            )?,
+            cameras: put_table(
+                TableKind::Cameras,
+                camera_rows.len(),
+                tables::encode_cameras(&camera_rows)?,
+            )?,
+            points: put_table(
+                TableKind::Points,
+                point_rows.len(),
+                tables::encode_points(&point_rows)?,
+            )?,
+            pairs: put_table(
+                TableKind::Pairs,
+                pairs.len(),
+                tables::encode_pairs(TableKind::Pairs, &pairs)?,
+            )?,
             pairs_hard: None,
         };
         let mut provenance = options.provenance;

@@ -1,4 +1,4 @@
-"""A derived version with mined hard pairs (format 1.1, `table:pairs_hard`, SPEC §4.5), read by
+"""A derived version with mined hard pairs (format 2.1, `table:pairs_hard`, SPEC §4.5), read by
 pyarrow, blake3 and jsonschema only, and its pairs recomputed independently with numpy."""
 
 import json
@@ -48,7 +48,7 @@ def test_manifest_is_format_1_1_and_valid(mined):
     manifest = json.loads(raw)
     schema = json.loads((REPO / "schema" / "manifest.schema.json").read_text())
     jsonschema.validate(manifest, schema)
-    assert manifest["format"] == "porepatch/1.1"
+    assert manifest["format"] == "porepatch/2.1"
     assert manifest["parents"] == [base["version"]]
     assert manifest["shards"] == base["manifest"]["shards"]
     for t in ("subjects", "cameras", "points", "pairs"):

@@ -354,7 +354,7 @@ fn mine_then_evaluate_on_hard_pairs_and_refuse_without_them() {
         .unwrap_or_else(|| panic!("no pair count in {out:?}"));
     assert!(mined > 0, "{out}");
     let info: Value = serde_json::from_str(&ok(&["info", st, "hard", "--json"])).unwrap();
-    assert_eq!(info["manifest"]["format"], "porepatch/1.1");
+    assert_eq!(info["manifest"]["format"], "porepatch/2.1");
     assert_eq!(info["manifest"]["tables"]["pairs_hard"]["rows"], mined);
     let args = [
         "eval",

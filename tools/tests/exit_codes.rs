@@ -37,9 +37,12 @@ fn a_forged_table_size_exits_2_naming_the_object() {
     let id = store.resolve("demo").unwrap();
     let bytes = store.get(&id, ObjectKind::Manifest, None, 1 << 20).unwrap();
     let mut m: Value = serde_json::from_slice(&bytes).unwrap();
-    m["tables"]["points"]["raw_size"] = Value::from(1u64 << 62);
+    m["tables"]["points"]["raw_size"] = Value::from(1u64 << 52);
     let forged = store
-        .put(ObjectKind::Manifest, &serde_json::to_vec(&m).unwrap())
+        .put(
+            ObjectKind::Manifest,
+            &porepatch::format::jcs::to_canonical(&m).unwrap(),
+        )
         .unwrap();
     store.set_ref("forged", &forged.id, RefExpect::Any).unwrap();
     let err = exits(2, &["eval", s(&path), "forged", "--descriptor", "raw"]);
