@@ -368,3 +368,91 @@ fn verify_rejects_a_points_table_that_disagrees_with_the_shards() {
         report.problems
     );
 }
+
+/// Stores `bytes` as a manifest (hashed, so its id is right) under ref `bad`.
+fn forge_bytes(store: &Store, bytes: &[u8]) {
+    let obj = store.put(ObjectKind::Manifest, bytes).unwrap();
+    store.set_ref("bad", &obj.id, RefExpect::Any).unwrap();
+}
+
+#[test]
+fn verify_and_open_refuse_non_canonical_manifests() {
+    let (_dir, store, m) = good(Encoding::Raw);
+    let canonical = String::from_utf8(porepatch::format::jcs::to_canonical(&m).unwrap()).unwrap();
+    let spaced = canonical.replacen(":", ": ", 1);
+    let escaped = canonical.replacen("porepatch/2", "porepatch\\/2", 1);
+    let float = canonical.replacen(
+        "\"anchor_threshold_px\":5",
+        "\"anchor_threshold_px\":5.0",
+        1,
+    );
+    let newline = format!("{canonical}\n");
+    assert_ne!(
+        float, canonical,
+        "the fixture records anchor_threshold_px 5"
+    );
+    for (what, text) in [
+        ("space", spaced),
+        ("\\/", escaped),
+        ("5.0", float),
+        ("newline", newline),
+    ] {
+        forge_bytes(&store, text.as_bytes());
+        match Dataset::open(&store, "bad") {
+            Err(Error::InvalidManifest { reason, .. }) => {
+                assert!(reason.contains("not canonical JSON"), "{what}: {reason}")
+            }
+            other => panic!("{what}: {other:?}"),
+        }
+        let report = porepatch::load::verify_store(&store, &NoProgress).unwrap();
+        assert!(
+            report
+                .problems
+                .iter()
+                .any(|p| p.problem.contains("not canonical JSON")),
+            "{what}: {:?}",
+            report.problems
+        );
+    }
+}
+
+#[test]
+fn non_canonical_tables_and_shards_are_refused() {
+    let (_dir, store, good) = good(Encoding::Raw);
+    // A table with a byte appended after the trailing magic, re-hashed: valid by its id, but
+    // not the canonical layout (SPEC.md §4.0).
+    let id = porepatch::ObjectId::parse(good["tables"]["pairs"]["id"].as_str().unwrap()).unwrap();
+    let mut bytes = std::fs::read(store.object_path(&id)).unwrap();
+    let n = bytes.len();
+    // Swap the created_by string for another writer's: still Parquet, no longer canonical.
+    let at = bytes.windows(9).position(|w| w == b"porepatch").unwrap();
+    bytes[at..at + 9].copy_from_slice(b"otherlib!");
+    assert_eq!(bytes.len(), n);
+    let table = store
+        .put(ObjectKind::Table(TableKind::Pairs), &bytes)
+        .unwrap();
+    let mut m = good.clone();
+    m["tables"]["pairs"]["id"] = Value::from(table.id.to_hex());
+    forge(&store, &m);
+    match Dataset::open(&store, "bad").and_then(|ds| ds.pairs().map(|_| ())) {
+        Err(Error::InvalidTable { reason, .. }) => {
+            assert!(reason.contains("canonical table layout"), "{reason}")
+        }
+        other => panic!("{other:?}"),
+    }
+    // A shard whose padding after a column is not zero, re-hashed.
+    let shard = &good["shards"][0];
+    let id = porepatch::ObjectId::parse(shard["id"].as_str().unwrap()).unwrap();
+    let mut bytes = std::fs::read(store.object_path(&id)).unwrap();
+    let rows = shard["rows"].as_u64().unwrap() as usize;
+    bytes[896 + rows * 4] = 1;
+    let obj = store.put(ObjectKind::Shard, &bytes).unwrap();
+    let mut m = good.clone();
+    m["shards"][0]["id"] = Value::from(obj.id.to_hex());
+    forge(&store, &m);
+    let ds = Dataset::open(&store, "bad").unwrap();
+    match ds.patch(0) {
+        Err(Error::InvalidShard { reason, .. }) => assert!(reason.contains("padding"), "{reason}"),
+        other => panic!("{other:?}"),
+    }
+}
