@@ -4,114 +4,15 @@
 //! `fuzz/` drive the same entry points with coverage guidance.
 
 mod colmap_common;
-
-use std::panic::{catch_unwind, AssertUnwindSafe};
+mod fuzz_common;
 
 use colmap_common::{small_model, Files};
+use fuzz_common::{mutate, no_panic, scale, Rng};
 use porepatch::colmap::write::{write_fused_ply, write_fused_vis, DensePoint};
 use porepatch::colmap::{
     parse_depth_map, parse_fused_ply, parse_fused_vis, read_binary_from_bytes,
     read_text_from_bytes, Reconstruction,
 };
-
-/// SplitMix64: small, fast, deterministic.
-struct Rng(u64);
-
-impl Rng {
-    fn next(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-
-    fn below(&mut self, n: usize) -> usize {
-        if n == 0 {
-            0
-        } else {
-            (self.next() % n as u64) as usize
-        }
-    }
-}
-
-const INTERESTING: [u64; 9] = [
-    0,
-    1,
-    2,
-    0x7f,
-    0xff,
-    0xffff_ffff,
-    1 << 32,
-    u64::MAX,
-    u64::MAX / 2,
-];
-
-fn mutate(rng: &mut Rng, bytes: &mut Vec<u8>) {
-    for _ in 0..1 + rng.below(4) {
-        let len = bytes.len();
-        match rng.below(7) {
-            0 | 1 => {
-                if len > 0 {
-                    let i = rng.below(len);
-                    bytes[i] ^= 1 << rng.below(8);
-                }
-            }
-            2 => {
-                if len > 0 {
-                    let i = rng.below(len);
-                    bytes[i] = [0u8, 0xff, 0x7f, 0x80, b'\n', b' ', b'-', b'#'][rng.below(8)];
-                }
-            }
-            3 => {
-                let i = rng.below(len + 1);
-                let n = 1 + rng.below(8);
-                let insert: Vec<u8> = (0..n).map(|_| rng.next() as u8).collect();
-                bytes.splice(i..i, insert);
-            }
-            4 => {
-                if len > 0 {
-                    let i = rng.below(len);
-                    let n = (1 + rng.below(16)).min(len - i);
-                    bytes.drain(i..i + n);
-                }
-            }
-            5 => {
-                let cut = rng.below(len + 1);
-                bytes.truncate(cut);
-            }
-            _ => {
-                if len >= 8 {
-                    let i = rng.below(len - 7);
-                    let v = INTERESTING[rng.below(INTERESTING.len())];
-                    let b = if rng.below(2) == 0 {
-                        v.to_le_bytes()
-                    } else {
-                        (v as u32 as u64).to_le_bytes()
-                    };
-                    let n = if rng.below(2) == 0 { 8 } else { 4 };
-                    bytes[i..i + n].copy_from_slice(&b[..n]);
-                }
-            }
-        }
-    }
-}
-
-/// Iterations scale: `POREPATCH_FUZZ_SCALE=100 cargo test --release --test colmap_fuzz_smoke`
-/// for a deeper local run; CI runs the default (1) in well under a few seconds.
-fn scale() -> usize {
-    std::env::var("POREPATCH_FUZZ_SCALE")
-        .ok()
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(1)
-}
-
-/// Runs `f` and fails the test with the iteration and seed if it panics.
-fn no_panic(what: &str, iteration: usize, f: impl FnOnce()) {
-    if catch_unwind(AssertUnwindSafe(f)).is_err() {
-        panic!("{what}: iteration {iteration} panicked");
-    }
-}
 
 /// What a caller does with a parsed model: poses and projections must not panic either.
 fn exercise(rec: &Reconstruction) {

@@ -1,7 +1,11 @@
 //! The FPR95 evaluator (SPEC.md §8): hand-computed cases, degenerate inputs, the linear-time
 //! selection against a naive full sort (proptest), bootstrap determinism and distance files.
 
+mod common;
+
 use std::path::Path;
+
+use common::npy;
 
 use porepatch::eval::distances::{parse_csv, parse_npy};
 use porepatch::eval::{
@@ -351,29 +355,6 @@ fn csv_parsing() {
             "{text:?}: {e}"
         );
     }
-}
-
-/// A `.npy` file of `rows` × `cols` values in `descr` (`<f4`/`<f8`/`>f4`), C or Fortran order.
-fn npy(descr: &str, fortran: bool, shape: &str, values: &[f64]) -> Vec<u8> {
-    let mut header = format!(
-        "{{'descr': '{descr}', 'fortran_order': {}, 'shape': {shape}, }}",
-        if fortran { "True" } else { "False" }
-    );
-    while (10 + header.len() + 1) % 64 != 0 {
-        header.push(' ');
-    }
-    header.push('\n');
-    let mut out = b"\x93NUMPY\x01\x00".to_vec();
-    out.extend_from_slice(&(header.len() as u16).to_le_bytes());
-    out.extend_from_slice(header.as_bytes());
-    for &v in values {
-        match descr {
-            "<f4" => out.extend_from_slice(&(v as f32).to_le_bytes()),
-            ">f4" => out.extend_from_slice(&(v as f32).to_be_bytes()),
-            _ => out.extend_from_slice(&v.to_le_bytes()),
-        }
-    }
-    out
 }
 
 #[test]

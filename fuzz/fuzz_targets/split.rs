@@ -27,7 +27,7 @@ pub fn split(data: &[u8]) -> Split<'_> {
     Split { files, present }
 }
 
-pub fn model(s: &Split<'_>) -> porepatch::colmap::ModelBytes<'_> {
+pub fn model<'a>(s: &Split<'a>) -> porepatch::colmap::ModelBytes<'a> {
     porepatch::colmap::ModelBytes {
         cameras: s.files[0],
         images: s.files[1],

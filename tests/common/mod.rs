@@ -503,3 +503,26 @@ pub fn assert_close(got: &[f32], want: &[f32], tol: f32, what: &str) {
         }
     }
 }
+
+/// A `.npy` file of `rows` × `cols` values in `descr` (`<f4`/`<f8`/`>f4`), C or Fortran order.
+pub fn npy(descr: &str, fortran: bool, shape: &str, values: &[f64]) -> Vec<u8> {
+    let mut header = format!(
+        "{{'descr': '{descr}', 'fortran_order': {}, 'shape': {shape}, }}",
+        if fortran { "True" } else { "False" }
+    );
+    while !(10 + header.len() + 1).is_multiple_of(64) {
+        header.push(' ');
+    }
+    header.push('\n');
+    let mut out = b"\x93NUMPY\x01\x00".to_vec();
+    out.extend_from_slice(&(header.len() as u16).to_le_bytes());
+    out.extend_from_slice(header.as_bytes());
+    for &v in values {
+        match descr {
+            "<f4" => out.extend_from_slice(&(v as f32).to_le_bytes()),
+            ">f4" => out.extend_from_slice(&(v as f32).to_be_bytes()),
+            _ => out.extend_from_slice(&v.to_le_bytes()),
+        }
+    }
+    out
+}
