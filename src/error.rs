@@ -229,6 +229,13 @@ fn io_message(path: &std::path::Path, source: &std::io::Error) -> String {
             "disk full: writing {} failed: {source} (free space and run the command again)",
             path.display()
         )
+    } else if source.kind() == std::io::ErrorKind::FileTooLarge || source.raw_os_error() == Some(27)
+    {
+        // EFBIG: the file system's or the process's file size limit (`ulimit -f`).
+        format!(
+            "file size limit: writing {} failed: {source} (raise the limit or use another file system)",
+            path.display()
+        )
     } else {
         format!("I/O error on {}: {source}", path.display())
     }

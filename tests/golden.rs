@@ -14,9 +14,9 @@ use porepatch::writer::DeriveOptions;
 use porepatch::{Dataset, Encoding, PairSource, RefExpect};
 
 /// The version id of `hand_made()` with 40 random pairs (seed 7), format `porepatch/2`.
-const GOLDEN_BASE: &str = "d3cae4f9f9642f07e0e8aab9e9cc8c44546b77cd30afcefc810ac7a926ddd621";
+const GOLDEN_BASE: &str = "a40849ace44392c6e7140c00d9c311b4a9e44ed5ca54f6093a5d1126c23724cd";
 /// Its derived version with two hard pairs, format `porepatch/2.1`.
-const GOLDEN_DERIVED: &str = "96f06abe0767a588eb6f9414f1d8a9601c8fe2d4a251d176d9f6aefe78180c8e";
+const GOLDEN_DERIVED: &str = "809b2ce4b4afd3a6531bf32e0b20ad6546a3baa164c2c9a47d9bdd20cc2e8689";
 
 #[test]
 fn golden_version_ids_are_pinned_in_every_encoding() {
@@ -70,5 +70,7 @@ fn golden_version_ids_are_pinned_in_every_encoding() {
         .unwrap();
         assert_eq!(derived.to_hex(), GOLDEN_DERIVED, "{encoding:?}");
         assert_eq!(m.created, CREATED);
+        let report = porepatch::load::verify_store(&store, &porepatch::NoProgress).unwrap();
+        assert!(report.problems.is_empty(), "{:?}", report.problems);
     }
 }

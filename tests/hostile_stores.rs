@@ -456,3 +456,79 @@ fn non_canonical_tables_and_shards_are_refused() {
         other => panic!("{other:?}"),
     }
 }
+
+/// A forged table edit and the words verify must report for it.
+type TableEdit = (
+    &'static str,
+    Box<
+        dyn Fn(
+            &mut Vec<porepatch::format::PointRow>,
+            &mut Vec<porepatch::format::CameraRow>,
+            &mut Vec<porepatch::format::PairRow>,
+        ),
+    >,
+);
+
+#[test]
+fn verify_checks_the_per_row_rules() {
+    use porepatch::format::tables::{encode_cameras, encode_pairs, encode_points};
+    let (_dir, store, good) = good(Encoding::Raw);
+    let ds = Dataset::open(&store, "main").unwrap();
+    let (points, cameras, pairs) = (
+        ds.points().unwrap(),
+        ds.cameras().unwrap(),
+        ds.pairs().unwrap(),
+    );
+    let cases: Vec<TableEdit> = vec![
+        ("point_id", Box::new(|p, _, _| p[0].point_id += 1000)),
+        (
+            "anchor_dist_px",
+            Box::new(|p, _, _| p[1].anchor_dist_px = 5.5),
+        ),
+        ("normal", Box::new(|p, _, _| p[2].normal = [0.0, 0.5, 0.5])),
+        ("quaternion", Box::new(|_, c, _| c[0].qvec[0] *= 1.01)),
+        (
+            "outside image",
+            Box::new(|_, c, _| c.iter_mut().for_each(|c| c.width = 50)),
+        ),
+        (
+            "is not among subject",
+            Box::new(|_, c, _| {
+                c.remove(0);
+            }),
+        ),
+        (
+            "with itself",
+            Box::new(|_, _, r| r[0].patch_b = r[0].patch_a),
+        ),
+    ];
+    for (words, edit) in cases {
+        let (mut p, mut c, mut r) = (points.clone(), cameras.clone(), pairs.clone());
+        edit(&mut p, &mut c, &mut r);
+        let mut m = good.clone();
+        for (name, kind, bytes) in [
+            ("points", TableKind::Points, encode_points(&p).unwrap()),
+            ("cameras", TableKind::Cameras, encode_cameras(&c).unwrap()),
+            (
+                "pairs",
+                TableKind::Pairs,
+                encode_pairs(TableKind::Pairs, &r).unwrap(),
+            ),
+        ] {
+            let obj = store.put(ObjectKind::Table(kind), &bytes).unwrap();
+            m["tables"][name]["id"] = Value::from(obj.id.to_hex());
+            m["tables"][name]["raw_size"] = Value::from(obj.raw_size);
+        }
+        m["tables"]["cameras"]["rows"] = Value::from(c.len());
+        forge(&store, &m);
+        let report = porepatch::load::verify_store(&store, &NoProgress).unwrap();
+        assert!(
+            report
+                .problems
+                .iter()
+                .any(|p| p.problem.contains(words) && p.problem.contains("§5.4")),
+            "{words}: {:?}",
+            report.problems
+        );
+    }
+}

@@ -290,7 +290,12 @@ pub fn camera(image_id: u32, model_id: i32, model_name: &str, params: &[f64]) ->
         width: 2000 + u64::from(image_id),
         height: 3000 + 2 * u64::from(image_id),
         params: params.to_vec(),
-        qvec: [0.5 + f * 1e-3, -0.25, 0.125 + f * 1e-4, 0.0625],
+        // A unit quaternion (SPEC.md §4.2), distinct per image.
+        qvec: {
+            let q = [0.5 + f * 1e-3, -0.25, 0.125 + f * 1e-4, 0.0625];
+            let n = q.iter().map(|v| v * v).sum::<f64>().sqrt();
+            q.map(|v| v / n)
+        },
         tvec: [f * 0.1, -1.5, 2.75 + f],
     }
 }

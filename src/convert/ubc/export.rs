@@ -1,6 +1,8 @@
 //! Export: a version's patches, labels, centres and pairs as a UBC PhotoTour directory, written
-//! into a hidden sibling temp directory and renamed into place, so a partial export never looks
-//! complete.
+//! into a hidden sibling temp directory (`.<name>.tmp-<pid>`) and renamed into place, so a
+//! partial export never looks complete. What a killed export left beside the output (its temp
+//! directory, or the previous export moved aside as `.<name>.old-<pid>`) is removed by the next
+//! export of that directory, once that process is gone.
 
 use std::fmt::Write as _;
 use std::fs::{self, File};
@@ -140,6 +142,7 @@ pub fn export_ubc(
     }
 
     fs::create_dir_all(&parent).map_err(|e| Error::io(&parent, e))?;
+    remove_dead_leftovers(&parent, &base)?;
     let tmp = TempDir {
         path: parent.join(format!(".{base}.tmp-{}", std::process::id())),
         armed: true,
@@ -210,6 +213,36 @@ pub fn export_ubc(
         m50,
         removed_cache,
     })
+}
+
+/// Removes `.<base>.tmp-<pid>` and `.<base>.old-<pid>` in `parent` whose process no longer runs
+/// (a killed export's leftovers). Where liveness cannot be told (no `/proc`), nothing is removed:
+/// a live export's directory is never touched.
+fn remove_dead_leftovers(parent: &Path, base: &str) -> Result<()> {
+    let proc = Path::new("/proc");
+    if !proc.join("self").exists() {
+        return Ok(());
+    }
+    let entries = fs::read_dir(parent).map_err(|e| Error::io(parent, e))?;
+    for entry in entries {
+        let entry = entry.map_err(|e| Error::io(parent, e))?;
+        let name = entry.file_name();
+        let Some(name) = name.to_str() else { continue };
+        let pid = [".tmp-", ".old-"].iter().find_map(|kind| {
+            name.strip_prefix('.')?
+                .strip_prefix(base)?
+                .strip_prefix(kind)?
+                .parse::<u32>()
+                .ok()
+        });
+        if let Some(pid) = pid {
+            if pid != std::process::id() && !proc.join(pid.to_string()).exists() {
+                let path = entry.path();
+                fs::remove_dir_all(&path).map_err(|e| Error::io(&path, e))?;
+            }
+        }
+    }
+    Ok(())
 }
 
 /// Renames `tmp` to `out`. A non-empty `out` (only with `force`) is first moved aside and
