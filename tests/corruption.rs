@@ -527,20 +527,23 @@ fn damaged_zstd_cache_is_caught() {
     assert!(cached.is_file(), "shard materialized into cache/");
     let len = std::fs::metadata(&cached).unwrap().len() as usize;
     flip_byte(&cached, len / 2);
-    assert!(matches!(
-        load(&fx, "shard", true),
-        Err(Error::HashMismatch { .. })
-    ));
+    // verify flags the damaged copy (and never writes).
     let problems = fx.problems();
     assert!(problems.iter().any(|p| p.kind == "cache"), "{problems:?}");
-    // gc drops the bad copy; the next read materializes a good one.
-    fx.store.gc().unwrap();
+    // A reader never serves it: the copy is re-hashed, found bad and rebuilt from the object,
+    // with or without verify_shards (SPEC.md §2.3).
+    for verify in [false, true] {
+        flip_byte(&cached, len / 2 + 1);
+        let ds = Dataset::open_with(
+            &fx.store,
+            "main",
+            OpenOptions::default().verify_shards(verify),
+        )
+        .unwrap();
+        assert_eq!(&ds.patch(rows.start).unwrap()[..], e.patch(rows.start));
+        assert_eq!(&ds.patch(rows.end - 1).unwrap()[..], e.patch(rows.end - 1));
+    }
     assert!(fx.store.verify(&NoProgress).unwrap().is_ok());
-    let ds = Dataset::open_with(
-        &fx.store,
-        "main",
-        OpenOptions::default().verify_shards(true),
-    )
-    .unwrap();
+    let ds = Dataset::open(&fx.store, "main").unwrap();
     assert_eq!(&ds.patch(rows.start).unwrap()[..], e.patch(rows.start));
 }

@@ -16,7 +16,7 @@ use porepatch::{Dataset, Encoding, PairSource, RefExpect};
 /// The version id of `hand_made()` with 40 random pairs (seed 7), format `porepatch/2`.
 const GOLDEN_BASE: &str = "a40849ace44392c6e7140c00d9c311b4a9e44ed5ca54f6093a5d1126c23724cd";
 /// Its derived version with two hard pairs, format `porepatch/2.1`.
-const GOLDEN_DERIVED: &str = "809b2ce4b4afd3a6531bf32e0b20ad6546a3baa164c2c9a47d9bdd20cc2e8689";
+const GOLDEN_DERIVED: &str = "3dac916de35b24c73b0ec17d52b77ff10424345eeab3420ed393aaaeae773097";
 
 #[test]
 fn golden_version_ids_are_pinned_in_every_encoding() {

@@ -473,18 +473,41 @@ impl Store {
     /// A local file holding the raw bytes of `obj`, for memory mapping.
     ///
     /// Raw store: the object file itself, size-checked; with `verify`, also hash-checked.
-    /// Zstd store: a copy materialized once into `cache/` (always hash-verified when made).
+    /// Zstd store: a copy materialized into `cache/` (hash-verified when made, re-hashed on every
+    /// call, and rebuilt from the object when damaged).
     pub fn raw_file(&self, obj: &ObjectRef, verify: bool) -> Result<PathBuf> {
         let path = match self.encoding {
             Encoding::Raw => self.object_path(&obj.id),
             Encoding::Zstd => {
                 let cached = self.cache_path(&obj.id);
-                if !cached.is_file() {
-                    // Materializing verifies the hash of every byte it writes.
-                    self.materialize(obj, &cached)?;
-                    return Ok(cached);
+                if cached.is_file() {
+                    // A cache entry is derived data that anything may have damaged since it was
+                    // written: it is re-hashed before use, and a bad one is rebuilt from the
+                    // object, never served (SPEC.md §2.3).
+                    let check = self.check_raw_file(
+                        &cached,
+                        &obj.id,
+                        obj.kind.as_str(),
+                        Some(obj.raw_size),
+                        true,
+                    );
+                    match check {
+                        Ok(_) => return Ok(cached),
+                        Err(Error::HashMismatch { .. } | Error::SizeMismatch { .. }) => {
+                            // Another reader may have removed it first.
+                            match fs::remove_file(&cached) {
+                                Err(e) if !fsutil::is_not_found(&e) => {
+                                    return Err(Error::io(&cached, e))
+                                }
+                                _ => {}
+                            }
+                        }
+                        Err(other) => return Err(other),
+                    }
                 }
-                cached
+                // Materializing verifies the hash of every byte it writes.
+                self.materialize(obj, &cached)?;
+                return Ok(cached);
             }
         };
         self.check_raw_file(

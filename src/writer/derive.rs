@@ -14,6 +14,9 @@ use crate::format::{ObjectKind, PairRow, TableKind, VersionId};
 use crate::load::Dataset;
 use crate::store::Store;
 
+/// The builder name a version with mined pairs records (SPEC.md §4.5).
+pub const DERIVE_BUILDER: &str = "porepatch mine";
+
 /// How a derived version describes itself.
 #[derive(Clone, Debug, Default)]
 pub struct DeriveOptions {
@@ -69,6 +72,9 @@ pub fn derive_with_hard_pairs(
     manifest.format = FORMAT_2_1.to_string();
     manifest.parents = vec![base.id()];
     manifest.created = created_now()?;
+    // The tool that wrote this version; the base's builder options are kept below.
+    manifest.provenance.builder.name = DERIVE_BUILDER.to_string();
+    manifest.provenance.builder.version = env!("CARGO_PKG_VERSION").to_string();
     if let Some(label) = &options.label {
         manifest.label = label.clone();
     }

@@ -7,7 +7,7 @@
 mod derive;
 pub mod pairs;
 
-pub use derive::{derive_with_hard_pairs, DeriveOptions};
+pub use derive::{derive_with_hard_pairs, DeriveOptions, DERIVE_BUILDER};
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::fs::{self, File};
