@@ -344,6 +344,18 @@ fn catalogue() -> Vec<Case> {
             &["member `shards[0].id`"],
             |f| edited(f, |m| m["shards"][0]["id"] = json!("../../etc/passwd")),
         ),
+        case(
+            "manifest: pair_source count",
+            "InvalidManifest",
+            &["pair_source", "tables.pairs.rows", "§4.4"],
+            |f| edited(f, |m| m["pair_source"]["count"] = json!(41)),
+        ),
+        case(
+            "manifest: pair_source seed",
+            "InvalidManifest",
+            &["member `pair_source`"],
+            |f| edited(f, |m| m["pair_source"]["seed"] = json!(3)),
+        ),
         // --- shards (SPEC.md §3)
         case(
             "shard: truncated",

@@ -14,9 +14,9 @@ use porepatch::writer::DeriveOptions;
 use porepatch::{Dataset, Encoding, PairSource, RefExpect};
 
 /// The version id of `hand_made()` with 40 random pairs (seed 7), format `porepatch/2`.
-const GOLDEN_BASE: &str = "a40849ace44392c6e7140c00d9c311b4a9e44ed5ca54f6093a5d1126c23724cd";
+const GOLDEN_BASE: &str = "4ede541cff07240292bc748fdf70777372b7f0d4390aad891637e8fb6f5daabe";
 /// Its derived version with two hard pairs, format `porepatch/2.1`.
-const GOLDEN_DERIVED: &str = "3dac916de35b24c73b0ec17d52b77ff10424345eeab3420ed393aaaeae773097";
+const GOLDEN_DERIVED: &str = "38e087023b19b81e7ea1ebbcc0a56eb350f2388b84e666bdc36929a28938d6ac";
 
 #[test]
 fn golden_version_ids_are_pinned_in_every_encoding() {

@@ -294,6 +294,7 @@ fn table_kinds_in_errors_name_the_table() {
     m["tables"]["pairs"]["id"] = m["tables"]["subjects"]["id"].clone();
     m["tables"]["pairs"]["raw_size"] = m["tables"]["subjects"]["raw_size"].clone();
     m["tables"]["pairs"]["rows"] = m["tables"]["subjects"]["rows"].clone();
+    m["pair_source"] = json!({ "source": "explicit" });
     forge(&store, &m);
     let ds = Dataset::open(&store, "bad").unwrap();
     match ds.pairs() {

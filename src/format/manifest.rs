@@ -45,6 +45,8 @@ pub struct Manifest {
     /// The patch shards, in dataset order: patch index `i` is row `i - start` of the shard whose
     /// cumulative row range holds `i`.
     pub shards: Vec<ShardRef>,
+    /// How `tables.pairs` was made (SPEC.md §4.4).
+    pub pair_source: PairProvenance,
     /// Summary statistics (the columns of the paper's Table 2).
     pub stats: Stats,
 }
@@ -137,6 +139,25 @@ pub struct Tables {
     /// `table:pairs_hard` (format 2.1, optional): mined hard verification pairs.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub pairs_hard: Option<TableRef>,
+}
+
+/// How a version's `table:pairs` was made (SPEC.md §4.4): the one normative record of the
+/// generator's count and seed.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(tag = "source", rename_all = "lowercase", deny_unknown_fields)]
+pub enum PairProvenance {
+    /// No pairs (an empty table).
+    None,
+    /// `count` pairs drawn by SPEC.md §4.4's generator over the test split from `seed`. The
+    /// seed is a decimal string: a u64 may exceed JSON's exact integers (2^53).
+    Random {
+        /// Pairs requested.
+        count: u64,
+        /// Generator seed, decimal.
+        seed: String,
+    },
+    /// Rows given by the writer (e.g. an import's m50 files; `provenance.builder` says which).
+    Explicit,
 }
 
 impl Tables {
@@ -303,6 +324,22 @@ impl Manifest {
             return Err(bad(format!(
                 "tables.pairs_hard is a format 2.1 member, but format = {:?}: a version with it must say {FORMAT_2_1:?} (SPEC.md §5.3)",
                 self.format
+            )));
+        }
+        let pair_rows = self.tables.pairs.rows;
+        let pairs_agree = match &self.pair_source {
+            PairProvenance::None => pair_rows == 0,
+            // The generator writes no pairs when the test split has fewer than two labels.
+            PairProvenance::Random { count, seed } => {
+                (pair_rows == *count || pair_rows == 0)
+                    && seed.parse::<u64>().is_ok_and(|v| v.to_string() == *seed)
+            }
+            PairProvenance::Explicit => true,
+        };
+        if !pairs_agree {
+            return Err(bad(format!(
+                "pair_source {:?} disagrees with tables.pairs.rows = {pair_rows} (SPEC.md §4.4)",
+                self.pair_source
             )));
         }
         let mut next_label = 0u64;

@@ -19,7 +19,8 @@ use rayon::prelude::*;
 
 use crate::error::{Error, Result};
 use crate::format::manifest::{
-    created_now, Manifest, ObjectRef, Provenance, ShardRef, Stats, TableRef, Tables, FORMAT,
+    created_now, Manifest, ObjectRef, PairProvenance, Provenance, ShardRef, Stats, TableRef,
+    Tables, FORMAT,
 };
 use crate::format::shard::write_shard;
 use crate::format::tables;
@@ -461,6 +462,14 @@ impl<'s> VersionWriter<'s> {
             provenance,
             tables,
             shards,
+            pair_source: match &options.pairs {
+                PairSource::None => PairProvenance::None,
+                PairSource::Random { count, seed } => PairProvenance::Random {
+                    count: *count as u64,
+                    seed: seed.to_string(),
+                },
+                PairSource::Explicit(_) => PairProvenance::Explicit,
+            },
             stats,
         };
         manifest.validate("<new manifest>")?;

@@ -428,6 +428,7 @@ def import_ubc(directory: Path, created: str, builder_version: str, name="libert
         },
         "tables": tables,
         "shards": [dict(shard_ref, kind="shard", subject=name, rows=n, first_label=0, labels=L)],
+        "pair_source": {"source": "explicit"},
         "stats": {
             "subjects_ok": 1, "subjects_failed": 0, "dense_points": L, "patches_total": n,
             "patches_train": n if split == "train" else 0, "patches_test": n if split == "test" else 0,
