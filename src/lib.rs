@@ -28,7 +28,21 @@
 //! # Ok::<(), porepatch::Error>(())
 //! ```
 //!
-//! The on-disk format is specified normatively in `SPEC.md`.
+//! The public API, by layer (lowest first; each module imports only from those above it here):
+//!
+//! | module | what users reach for |
+//! |---|---|
+//! | [`format`](mod@format) | [`Manifest`], [`ObjectId`]/[`VersionId`], shard ([`format::shard`]) and table ([`format::tables`]) codecs, [`format::jcs`] canonical JSON |
+//! | [`store`] | [`Store`] (objects, refs, `verify`, `gc`), [`Encoding`], [`RefExpect`] |
+//! | [`writer`] | [`VersionWriter`], [`CommitOptions`], [`PairSource`], [`SubjectInput`] |
+//! | [`load`] | [`Dataset`], [`OpenOptions`]/[`Residency`], [`View`], [`Normalize`], [`load::verify_store`] |
+//! | [`sample`], [`describe`], [`eval`] | batch samplers; descriptors; FPR95/AUC/AP, mining, [`eval::derive_with_hard_pairs`] |
+//! | [`convert`] | UBC PhotoTour export/import |
+//! | [`colmap`], [`build`], [`synth`], [`procedural`] | the producing side: COLMAP I/O, ConstructPatchDataset, synthetic faces |
+//!
+//! The on-disk format is specified normatively in `SPEC.md` (format `porepatch/2`: byte-exact
+//! shards, canonical Parquet tables and RFC 8785 manifests, so every writer produces the same
+//! version id for the same content).
 
 #![warn(missing_docs)]
 

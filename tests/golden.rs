@@ -9,8 +9,8 @@ mod common;
 use std::collections::BTreeMap;
 
 use common::{hand_made, options, temp_store, write_version, CREATED};
+use porepatch::eval::DeriveOptions;
 use porepatch::format::{PairRow, Split};
-use porepatch::writer::DeriveOptions;
 use porepatch::{Dataset, Encoding, PairSource, RefExpect};
 
 /// The version id of `hand_made()` with 40 random pairs (seed 7), format `porepatch/2`.
@@ -58,7 +58,7 @@ fn golden_version_ids_are_pinned_in_every_encoding() {
                 is_match: false,
             },
         ];
-        let derived = porepatch::writer::derive_with_hard_pairs(
+        let derived = porepatch::eval::derive_with_hard_pairs(
             &store,
             &ds,
             &hard,

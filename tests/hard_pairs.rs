@@ -2,9 +2,9 @@
 //! against a brute-force reference.
 
 use porepatch::eval::mine::mine_from_descriptors;
+use porepatch::eval::{derive_with_hard_pairs, DeriveOptions};
 use porepatch::format::{PairRow, Split};
 use porepatch::procedural::{write_procedural_version, ProceduralSpec};
-use porepatch::writer::{derive_with_hard_pairs, DeriveOptions};
 use porepatch::{Dataset, Error, NoProgress, Store};
 
 fn procedural_store(subjects: usize) -> (tempfile::TempDir, Store) {
@@ -133,7 +133,7 @@ fn derived_version_shares_objects_and_round_trips_pairs_hard() {
     let derived = Dataset::open(&store, "hard").unwrap();
     let m = derived.manifest();
     assert_eq!(m.format, "porepatch/2.1");
-    assert_eq!(m.provenance.builder.name, porepatch::writer::DERIVE_BUILDER);
+    assert_eq!(m.provenance.builder.name, porepatch::eval::DERIVE_BUILDER);
     assert_eq!(m.parents, vec![base.id()]);
     assert_eq!(m.shards, base.manifest().shards, "shards are shared by id");
     assert_eq!(m.tables.pairs, base.manifest().tables.pairs);

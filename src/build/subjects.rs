@@ -14,8 +14,8 @@ use std::path::{Path, PathBuf};
 use serde::Deserialize;
 
 use crate::error::{Error, Result};
+use crate::format::check_subject_id;
 use crate::format::Split;
-use crate::writer::check_subject_id;
 
 /// One subject to build.
 #[derive(Clone, Debug, PartialEq)]

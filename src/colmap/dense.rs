@@ -6,7 +6,6 @@
 use std::fmt;
 use std::path::Path;
 
-use super::write::DensePoint;
 use crate::error::{Error, Result};
 
 /// A vertex of a fused point cloud.
@@ -18,16 +17,6 @@ pub struct FusedPoint {
     pub normal: Option<[f64; 3]>,
     /// Colour (`red`, `green`, `blue`), when the file has one.
     pub rgb: Option<[u8; 3]>,
-}
-
-impl From<DensePoint> for FusedPoint {
-    fn from(p: DensePoint) -> Self {
-        FusedPoint {
-            xyz: p.xyz.map(f64::from),
-            normal: Some(p.normal.map(f64::from)),
-            rgb: Some(p.rgb),
-        }
-    }
 }
 
 /// A depth or normal map as `patch_match_stereo` writes it.

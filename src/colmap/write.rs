@@ -376,6 +376,17 @@ pub struct DensePoint {
     pub rgb: [u8; 3],
 }
 
+// The writer depends on the reader's type, never the other way round.
+impl From<DensePoint> for super::dense::FusedPoint {
+    fn from(p: DensePoint) -> Self {
+        super::dense::FusedPoint {
+            xyz: p.xyz.map(f64::from),
+            normal: Some(p.normal.map(f64::from)),
+            rgb: Some(p.rgb),
+        }
+    }
+}
+
 /// Writes `fused.ply` as COLMAP does: binary little-endian, float x y z nx ny nz, uchar red
 /// green blue (27 bytes per vertex).
 pub fn write_fused_ply(path: &Path, points: &[DensePoint]) -> Result<()> {

@@ -4,7 +4,7 @@
 //!
 //! ```no_run
 //! use porepatch::eval::mine::{mine_hard_pairs, MineOptions};
-//! use porepatch::writer::{derive_with_hard_pairs, DeriveOptions};
+//! use porepatch::eval::{derive_with_hard_pairs, DeriveOptions};
 //! use porepatch::{describe, Dataset, NoProgress, RefExpect, Store};
 //!
 //! let store = Store::open("demo-store")?;

@@ -19,6 +19,7 @@
 
 pub mod bootstrap;
 pub mod dataset;
+pub mod derive;
 pub mod distances;
 pub mod metrics;
 pub mod mine;
@@ -27,6 +28,7 @@ use serde::Serialize;
 
 pub use bootstrap::{bootstrap_fpr, BootstrapCi};
 pub use dataset::{evaluate_dataset, l2_distances, DatasetReport, PairSet};
+pub use derive::{derive_with_hard_pairs, DeriveOptions, DERIVE_BUILDER};
 pub use distances::read_distances;
 pub use metrics::{
     average_precision, fpr_at_recall, fpr_threshold_at_recall, recall_rank, roc_auc, Compat,

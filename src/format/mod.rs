@@ -10,4 +10,6 @@ pub mod tables;
 pub use id::{ObjectId, ObjectKind, TableKind, VersionId};
 pub use manifest::{Manifest, PATCH_BYTES, PATCH_SIZE};
 pub use shard::PatchMeta;
-pub use tables::{CameraRow, PairRow, PointRow, Split, SubjectRow, SubjectStatus};
+pub use tables::{
+    check_subject_id, CameraRow, PairRow, PointRow, Split, SubjectRow, SubjectStatus,
+};

@@ -48,6 +48,26 @@ impl Split {
     }
 }
 
+/// Checks a subject id (SPEC.md §4.1): 1-64 characters of `A-Z a-z 0-9 . _ -`, not starting
+/// with `.`, so an id is always safe as a file name.
+pub fn check_subject_id(id: &str) -> Result<()> {
+    let ok = !id.is_empty()
+        && id.len() <= 64
+        && !id.starts_with('.')
+        && id
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || matches!(c, '.' | '_' | '-'));
+    if ok {
+        Ok(())
+    } else {
+        Err(Error::InvalidName {
+            what: "subject id",
+            value: id.chars().take(100).collect(),
+            rule: "1-64 characters of A-Z a-z 0-9 . _ -, not starting with '.'",
+        })
+    }
+}
+
 /// A row of `table:subjects`.
 #[derive(Clone, Debug, PartialEq)]
 pub struct SubjectRow {

@@ -4,10 +4,7 @@
 //! subjects were added or the number of threads: subjects are ordered by id, points by id,
 //! patches by (label, image_id) with input order breaking ties.
 
-mod derive;
 pub mod pairs;
-
-pub use derive::{derive_with_hard_pairs, DeriveOptions, DERIVE_BUILDER};
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::fs::{self, File};
@@ -133,25 +130,6 @@ pub struct VersionWriter<'s> {
     shard_bytes: u64,
 }
 
-/// Checks a subject id: 1-64 characters of `A-Z a-z 0-9 . _ -`, not starting with `.`.
-pub fn check_subject_id(id: &str) -> Result<()> {
-    let ok = !id.is_empty()
-        && id.len() <= 64
-        && !id.starts_with('.')
-        && id
-            .chars()
-            .all(|c| c.is_ascii_alphanumeric() || matches!(c, '.' | '_' | '-'));
-    if ok {
-        Ok(())
-    } else {
-        Err(Error::InvalidName {
-            what: "subject id",
-            value: id.chars().take(100).collect(),
-            rule: "1-64 characters of A-Z a-z 0-9 . _ -, not starting with '.'",
-        })
-    }
-}
-
 impl<'s> VersionWriter<'s> {
     /// Starts a version in `store`.
     pub fn new(store: &'s Store) -> Result<Self> {
@@ -175,7 +153,7 @@ impl<'s> VersionWriter<'s> {
     }
 
     fn check_new(&self, id: &str) -> Result<()> {
-        check_subject_id(id)?;
+        crate::format::check_subject_id(id)?;
         if self.subjects.contains_key(id) {
             return Err(Error::input("subject id", id, "added twice"));
         }

@@ -5,8 +5,8 @@ use std::path::PathBuf;
 use clap::Args;
 use porepatch::describe::{self, ModelOptions};
 use porepatch::eval::mine::{mine_hard_pairs, MineOptions};
+use porepatch::eval::{derive_with_hard_pairs, DeriveOptions};
 use porepatch::format::Split;
-use porepatch::writer::{derive_with_hard_pairs, DeriveOptions};
 use porepatch::{Dataset, Error, ObjectId, Progress, RefExpect, Result, Store};
 
 use crate::progress::Bar;

@@ -12,13 +12,13 @@ use super::bmp::{decode_sheet, CELLS};
 use super::m50::{self, select, Segment};
 use super::{ImportOptions, ImportReport, IMPORT_BUILDER};
 use crate::error::{Error, Result};
+use crate::format::check_subject_id;
 use crate::format::manifest::{Builder, Generator, Provenance, Source};
 use crate::format::{PairRow, PATCH_BYTES, PATCH_SIZE};
 use crate::progress::Progress;
 use crate::store::{RefExpect, Store};
 use crate::writer::{
-    check_subject_id, CommitOptions, PairSource, PatchInput, PointInput, SubjectInput,
-    VersionWriter,
+    CommitOptions, PairSource, PatchInput, PointInput, SubjectInput, VersionWriter,
 };
 
 /// Sheets decoded per parallel batch (bounds the memory held besides the final pixel buffer).
