@@ -247,15 +247,15 @@ pub fn decode_shard(
         )));
     }
     let (header, tail) = frame(rows, &starts, body);
-    let first_difference =
-        |have: &[u8], want: &[u8]| have.iter().zip(want).position(|(a, b)| a != b);
-    if let Some(at) = first_difference(&data[..header.len()], &header) {
+    let differs =
+        |have: &[u8], want: &[u8]| (have != want).then(|| super::first_difference(have, want));
+    if let Some(at) = differs(&data[..header.len()], &header) {
         return Err(bad(format!(
             "byte {at} differs from the Arrow metadata of the shard template for {rows} rows (SPEC.md §3.2): not a shard, or another schema or layout"
         )));
     }
     let tail_start = size - tail.len();
-    if let Some(at) = first_difference(&data[tail_start..], &tail) {
+    if let Some(at) = differs(&data[tail_start..], &tail) {
         return Err(bad(format!(
             "byte {} (in the Arrow footer) differs from the shard template for {rows} rows (SPEC.md §3.2)",
             tail_start + at

@@ -61,19 +61,7 @@ fn a_file_size_limit_fails_commit_and_build_as_io_and_the_store_verifies() {
     assert_write_failure(&o, &["file size limit", "File too large"], "commit");
     ok(&["verify", s(&store)]);
     let ws = dir.path().join("ws");
-    ok(&[
-        "synth",
-        "--out",
-        s(&ws),
-        "--subjects",
-        "1",
-        "--width",
-        "200",
-        "--height",
-        "150",
-        "--dense-points",
-        "600",
-    ]);
+    common::small_workspace(&ws);
     let o = sh(
         limited,
         &[
@@ -116,19 +104,7 @@ fn a_full_tmpfs_fails_commit_and_build_as_disk_full_and_the_store_verifies() {
     }
     let dir = tempfile::tempdir().unwrap();
     let ws = dir.path().join("ws");
-    ok(&[
-        "synth",
-        "--out",
-        s(&ws),
-        "--subjects",
-        "1",
-        "--width",
-        "200",
-        "--height",
-        "150",
-        "--dense-points",
-        "600",
-    ]);
+    common::small_workspace(&ws);
     let mnt = dir.path().join("mnt");
     std::fs::create_dir(&mnt).unwrap();
     // In a private mount namespace: a 512 KiB tmpfs, a commit and a build into it (each must

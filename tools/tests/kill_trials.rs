@@ -204,6 +204,35 @@ fn run_trials(t: &Subject<'_>, seed_base: u64) {
     );
 }
 
+/// Trials of a command that moves ref `name`, put back to `old` (and `also_reset` run) before
+/// every run.
+fn ref_trials(
+    store: &Store,
+    old: VersionId,
+    label: &str,
+    name: &str,
+    args: &[&str],
+    seed: u64,
+    also_reset: &dyn Fn(),
+) {
+    set(store, name, old);
+    let reset = || {
+        set(store, name, old);
+        also_reset();
+    };
+    run_trials(
+        &Subject {
+            name: label,
+            args: strings(args),
+            store,
+            moves: Some(name),
+            reset: &reset,
+            check: &|_, _| {},
+        },
+        seed,
+    );
+}
+
 fn strings(args: &[&str]) -> Vec<String> {
     args.iter().map(|a| a.to_string()).collect()
 }
@@ -242,100 +271,61 @@ fn killed_commits_builds_and_mines_recover() {
     let (dir, path) = setup();
     let store = Store::open(&path).unwrap();
     let p = store.read_ref("p").unwrap().unwrap();
-    let noop = |_: &str, _: bool| {};
-
     // A commit: a procedural version written over ref `c` (old value: p).
-    set(&store, "c", p);
-    let reset_c = || set(&store, "c", p);
-    run_trials(
-        &Subject {
-            name: "commit (demo --procedural)",
-            args: strings(&[
-                "demo",
-                "--procedural",
-                "--out",
-                s(&path),
-                "--ref",
-                "c",
-                "--subjects",
-                "3",
-                "--labels",
-                "150",
-                "--views",
-                "4",
-            ]),
-            store: &store,
-            moves: Some("c"),
-            reset: &reset_c,
-            check: &noop,
-        },
+    let commit = [
+        "demo",
+        "--procedural",
+        "--out",
+        s(&path),
+        "--ref",
+        "c",
+        "--subjects",
+        "3",
+        "--labels",
+        "150",
+        "--views",
+        "4",
+    ];
+    ref_trials(
+        &store,
+        p,
+        "commit (demo --procedural)",
+        "c",
+        &commit,
         9_000,
+        &|| {},
     );
 
     // A build of one small synthetic subject over ref `b`, with its cache cleared each time.
     let ws = dir.path().join("ws");
-    ok(&[
-        "synth",
-        "--out",
-        s(&ws),
-        "--subjects",
-        "1",
-        "--width",
-        "200",
-        "--height",
-        "150",
-        "--dense-points",
-        "600",
-    ]);
-    set(&store, "b", p);
-    let reset_b = || {
-        set(&store, "b", p);
+    common::small_workspace(&ws);
+    let clear_cache = || {
         let _ = std::fs::remove_dir_all(path.join("build-cache"));
     };
-    run_trials(
-        &Subject {
-            name: "build",
-            args: strings(&[
-                "build",
-                "--workspace",
-                s(&ws),
-                "--store",
-                s(&path),
-                "--ref",
-                "b",
-            ]),
-            store: &store,
-            moves: Some("b"),
-            reset: &reset_b,
-            check: &noop,
-        },
-        10_000,
-    );
+    let build = [
+        "build",
+        "--workspace",
+        s(&ws),
+        "--store",
+        s(&path),
+        "--ref",
+        "b",
+    ];
+    ref_trials(&store, p, "build", "b", &build, 10_000, &clear_cache);
 
     // Mining the train split of `p` into ref `m`.
-    set(&store, "m", p);
-    let reset_m = || set(&store, "m", p);
-    run_trials(
-        &Subject {
-            name: "mine",
-            args: strings(&[
-                "mine",
-                s(&path),
-                "p",
-                "--descriptor",
-                "raw",
-                "--split",
-                "train",
-                "--ref",
-                "m",
-            ]),
-            store: &store,
-            moves: Some("m"),
-            reset: &reset_m,
-            check: &noop,
-        },
-        11_000,
-    );
+    let mine = [
+        "mine",
+        s(&path),
+        "p",
+        "--descriptor",
+        "raw",
+        "--split",
+        "train",
+        "--ref",
+        "m",
+    ];
+    ref_trials(&store, p, "mine", "m", &mine, 11_000, &|| {});
 }
 
 #[test]
@@ -344,7 +334,6 @@ fn killed_imports_exports_and_gcs_recover() {
     let (dir, path) = setup();
     let store = Store::open(&path).unwrap();
     let p = store.read_ref("p").unwrap().unwrap();
-    let noop = |_: &str, _: bool| {};
 
     // Export: the output directory is complete (old or new) or absent, never partial; after a
     // re-run it is exactly the uninterrupted export and nothing else is left beside it.
@@ -400,19 +389,8 @@ fn killed_imports_exports_and_gcs_recover() {
     );
 
     // Import of that export over ref `u` (old value: p).
-    set(&store, "u", p);
-    let reset_u = || set(&store, "u", p);
-    run_trials(
-        &Subject {
-            name: "import ubc",
-            args: strings(&["import", "ubc", s(&out), "--store", s(&path), "--ref", "u"]),
-            store: &store,
-            moves: Some("u"),
-            reset: &reset_u,
-            check: &noop,
-        },
-        13_000,
-    );
+    let import = ["import", "ubc", s(&out), "--store", s(&path), "--ref", "u"];
+    ref_trials(&store, p, "import ubc", "u", &import, 13_000, &|| {});
 
     // gc with garbage: a version committed at ref `g`, then `g` moved back to p.
     let garbage = || {

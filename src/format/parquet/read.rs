@@ -78,11 +78,7 @@ fn nonneg(v: Option<i64>, what: &str) -> Result<u64, String> {
 fn check_canonical(bytes: &[u8], table: &Table) -> Result<(), String> {
     let canonical = encode(table)?;
     if canonical != bytes {
-        let at = canonical
-            .iter()
-            .zip(bytes)
-            .position(|(a, b)| a != b)
-            .unwrap_or(canonical.len().min(bytes.len()));
+        let at = crate::format::first_difference(&canonical, bytes);
         return Err(format!(
             "not in the canonical table layout of SPEC.md §4.0: re-encoding its values gives {} bytes, first differing at byte {at} of {}",
             canonical.len(),

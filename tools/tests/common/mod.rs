@@ -58,3 +58,20 @@ pub fn fails(code: i32, args: &[&str]) -> String {
 pub fn s(p: &Path) -> &str {
     p.to_str().expect("temp paths are UTF-8")
 }
+
+/// A one-subject synthetic COLMAP workspace at `dir`, small enough to build in a second.
+pub fn small_workspace(dir: &Path) {
+    ok(&[
+        "synth",
+        "--out",
+        s(dir),
+        "--subjects",
+        "1",
+        "--width",
+        "200",
+        "--height",
+        "150",
+        "--dense-points",
+        "600",
+    ]);
+}
