@@ -62,22 +62,7 @@ fn a_file_size_limit_fails_commit_and_build_as_io_and_the_store_verifies() {
     ok(&["verify", s(&store)]);
     let ws = dir.path().join("ws");
     common::small_workspace(&ws);
-    let o = sh(
-        limited,
-        &[
-            "build",
-            "--workspace",
-            s(&ws),
-            "--store",
-            s(&store),
-            "--ref",
-            "b",
-        ],
-    );
-    assert_write_failure(&o, &["file size limit", "File too large"], "build");
-    ok(&["verify", s(&store)]);
-    // Without the limit both complete: the failures were the limit's.
-    ok(&[
+    let build = [
         "build",
         "--workspace",
         s(&ws),
@@ -85,7 +70,12 @@ fn a_file_size_limit_fails_commit_and_build_as_io_and_the_store_verifies() {
         s(&store),
         "--ref",
         "b",
-    ]);
+    ];
+    let o = sh(limited, &build);
+    assert_write_failure(&o, &["file size limit", "File too large"], "build");
+    ok(&["verify", s(&store)]);
+    // Without the limit both complete: the failures were the limit's.
+    ok(&build);
     ok(&["verify", s(&store)]);
 }
 

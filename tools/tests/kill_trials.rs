@@ -339,7 +339,7 @@ fn killed_imports_exports_and_gcs_recover() {
     // re-run it is exactly the uninterrupted export and nothing else is left beside it.
     let parent = dir.path().join("exports");
     let out = parent.join("ubc");
-    ok(&[
+    let export = [
         "export",
         "ubc",
         s(&path),
@@ -348,7 +348,9 @@ fn killed_imports_exports_and_gcs_recover() {
         s(&out),
         "--pairs",
         "200",
-    ]);
+        "--force",
+    ];
+    ok(&export);
     let want = files(&out);
     let reset_e = || {};
     let check_e = |context: &str, finished: bool| {
@@ -369,17 +371,7 @@ fn killed_imports_exports_and_gcs_recover() {
     run_trials(
         &Subject {
             name: "export ubc",
-            args: strings(&[
-                "export",
-                "ubc",
-                s(&path),
-                "p",
-                "--out",
-                s(&out),
-                "--pairs",
-                "200",
-                "--force",
-            ]),
+            args: strings(&export),
             store: &store,
             moves: None,
             reset: &reset_e,
