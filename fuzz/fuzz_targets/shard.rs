@@ -11,7 +11,13 @@ fuzz_target!(|data: &[u8]| {
     let word = |i: usize| u64::from_le_bytes(data[i * 8..i * 8 + 8].try_into().unwrap());
     // Small row counts keep the template comparison meaningful.
     let (rows, first, labels) = (word(0) % 64, word(1), word(2) % 64);
-    if let Ok(c) = decode_shard("fuzzed", bytes::Bytes::copy_from_slice(&data[24..]), rows, first, labels) {
+    if let Ok(c) = decode_shard(
+        "fuzzed",
+        bytes::Bytes::copy_from_slice(&data[24..]),
+        rows,
+        first,
+        labels,
+    ) {
         for r in 0..c.len() {
             let _ = (c.meta_of(r), c.pixels_of(r)[0]);
         }

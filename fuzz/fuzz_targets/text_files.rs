@@ -23,7 +23,11 @@ fn scratch() -> &'static PathBuf {
         let sheet = porepatch::convert::ubc::bmp::encode_sheet(&cells).unwrap();
         std::fs::write(ubc.join("patches0000.bmp"), sheet).unwrap();
         std::fs::write(ubc.join("info.txt"), "0 0\n0 0\n1 0\n1 0\n").unwrap();
-        std::fs::write(ubc.join("interest.txt"), "1 2 3 0 1\n2 2 3 0 1\n1 4 5 0 1\n2 4 5 0 1\n").unwrap();
+        std::fs::write(
+            ubc.join("interest.txt"),
+            "1 2 3 0 1\n2 2 3 0 1\n1 4 5 0 1\n2 4 5 0 1\n",
+        )
+        .unwrap();
         std::fs::write(ubc.join("m50_2_2_0.txt"), "0 0 0 1 0 0\n0 0 0 2 1 0\n").unwrap();
         dir
     })
@@ -60,7 +64,13 @@ fuzz_target!(|data: &[u8]| {
             let good = std::fs::read(&path).unwrap();
             std::fs::write(&path, rest).unwrap();
             if let Ok(store) = Store::open(&store_root) {
-                let _ = import_ubc(&dir.join("ubc"), &store, "x", &ImportOptions::default(), &NoProgress);
+                let _ = import_ubc(
+                    &dir.join("ubc"),
+                    &store,
+                    "x",
+                    &ImportOptions::default(),
+                    &NoProgress,
+                );
             }
             std::fs::write(&path, good).unwrap();
         }
