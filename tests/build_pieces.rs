@@ -747,6 +747,50 @@ fn load_png_errors_name_the_file() {
     assert!(msg.contains("cut.png"), "{msg}");
 }
 
+/// CRC-32 (ISO-HDLC, as PNG uses), bitwise.
+fn crc32(bytes: &[u8]) -> u32 {
+    let mut crc = 0xFFFF_FFFFu32;
+    for &b in bytes {
+        crc ^= u32::from(b);
+        for _ in 0..8 {
+            crc = if crc & 1 == 1 {
+                (crc >> 1) ^ 0xEDB8_8320
+            } else {
+                crc >> 1
+            };
+        }
+    }
+    !crc
+}
+
+#[test]
+fn a_png_header_claiming_a_huge_image_is_refused_before_decoding() {
+    let dir = tempfile::tempdir().unwrap();
+    let good = dir.path().join("good.png");
+    let data = vec![7u8; 16 * 16];
+    write_png(
+        &good,
+        16,
+        16,
+        png::ColorType::Grayscale,
+        png::BitDepth::Eight,
+        &data,
+    );
+    let mut bytes = std::fs::read(&good).unwrap();
+    // IHDR: 8-byte signature, length, "IHDR", width, height, ..., CRC over type + data.
+    bytes[16..20].copy_from_slice(&60_000u32.to_be_bytes());
+    bytes[20..24].copy_from_slice(&60_000u32.to_be_bytes());
+    let crc = crc32(&bytes[12..29]);
+    bytes[29..33].copy_from_slice(&crc.to_be_bytes());
+    let huge = dir.path().join("huge.png");
+    std::fs::write(&huge, &bytes).unwrap();
+    let msg = GrayImage::load(&huge).unwrap_err().to_string();
+    assert!(
+        msg.contains("huge.png") && msg.contains("60000x60000"),
+        "{msg}"
+    );
+}
+
 #[test]
 fn load_reads_jpeg_gray_and_rgb_by_magic_bytes() {
     use jpeg_encoder::{ColorType, Encoder};

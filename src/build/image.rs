@@ -1,4 +1,5 @@
-//! Grayscale images for the builder: PNG loading to luminance and bilinear sampling.
+//! Grayscale images for the builder: PNG and JPEG loading to luminance (the `image` crate, with
+//! its decoding limits set) and bilinear sampling.
 //!
 //! Coordinates here are **array** coordinates: `(col, row)` with the centre of the top-left pixel
 //! at `(0, 0)`. COLMAP pixel coordinates `(x, y)` map to `col = x - 0.5`, `row = y - 0.5`.
@@ -7,6 +8,7 @@ use std::fs::File;
 use std::io::BufReader;
 use std::path::Path;
 
+use image::{DynamicImage, ImageDecoder, ImageError, ImageFormat, ImageReader, Limits};
 use rayon::prelude::*;
 
 use crate::error::{Error, Result};
@@ -69,24 +71,57 @@ impl GrayImage {
     /// Loads a PNG file and converts it to luminance.
     ///
     /// Accepts every PNG colour type: gray and gray+alpha (1/2/4/8/16-bit), RGB and RGBA (8/16-bit)
-    /// and palette images (expanded by the `png` crate). Colour is converted with the Rec.601
-    /// luma weights `Y = 0.299 R + 0.587 G + 0.114 B`; alpha is ignored (the stored colour is
-    /// used as is); 16-bit samples keep their precision (`value / 257`, so 65535 → 255.0); no
-    /// gamma correction is applied. Only the default image of an animated PNG is read.
+    /// and palette images. Colour is converted with the Rec.601 luma weights
+    /// `Y = 0.299 R + 0.587 G + 0.114 B`; alpha is ignored (the stored colour is used as is);
+    /// 16-bit samples keep their precision (`value / 257`, so 65535 → 255.0); no gamma
+    /// correction is applied. Only the default image of an animated PNG is read.
     ///
     /// Errors ([`Error::Io`] or [`Error::Parse`]) name the file. Images with more than
-    /// [`MAX_PIXELS`] pixels or a zero dimension are rejected.
+    /// [`MAX_PIXELS`] pixels or a zero dimension are rejected before any pixel is decoded.
     pub fn load_png(path: &Path) -> Result<GrayImage> {
+        Self::decode(path, Some(ImageFormat::Png))
+    }
+
+    /// Loads a PNG or baseline/progressive JPEG, told apart by their magic bytes (COLMAP
+    /// workspaces hold either), as luminance.
+    pub fn load(path: &Path) -> Result<GrayImage> {
+        Self::decode(path, None)
+    }
+
+    /// Loads a JPEG (8-bit gray or RGB) as luminance (Rec.601 weights for colour).
+    pub fn load_jpeg(path: &Path) -> Result<GrayImage> {
+        Self::decode(path, Some(ImageFormat::Jpeg))
+    }
+
+    /// Decodes with the `image` crate under [`MAX_PIXELS`]-derived [`Limits`], then converts
+    /// to luminance. `format` `None` tells PNG from JPEG by the file's magic bytes.
+    fn decode(path: &Path, format: Option<ImageFormat>) -> Result<GrayImage> {
         let file = File::open(path).map_err(|e| Error::io(path, e))?;
-        let mut decoder = png::Decoder::new(BufReader::new(file));
-        // EXPAND: palette -> RGB(A), sub-byte gray -> 8-bit, tRNS -> alpha. 16-bit is kept
-        // (no STRIP_16) so high-bit-depth captures do not lose precision.
-        decoder.set_transformations(png::Transformations::EXPAND);
-        let mut reader = decoder
-            .read_info()
-            .map_err(|e| decoding_error(path, "header", e))?;
-        let (width, height) = reader.info().size();
-        let pixels = width as u64 * height as u64;
+        let mut reader = ImageReader::new(BufReader::new(file));
+        match format {
+            Some(f) => reader.set_format(f),
+            None => {
+                reader = reader
+                    .with_guessed_format()
+                    .map_err(|e| Error::io(path, e))?;
+                if !matches!(reader.format(), Some(ImageFormat::Png | ImageFormat::Jpeg)) {
+                    return Err(Error::parse(
+                        path,
+                        "header",
+                        "neither a PNG nor a JPEG file",
+                    ));
+                }
+            }
+        }
+        let mut limits = Limits::default();
+        // At most MAX_PIXELS of up to 8 bytes (RGBA, 16-bit), plus decoder working memory.
+        limits.max_alloc = Some(MAX_PIXELS * 8 + (64 << 20));
+        reader.limits(limits);
+        let decoder = reader
+            .into_decoder()
+            .map_err(|e| image_error(path, "header", e))?;
+        let (width, height) = decoder.dimensions();
+        let pixels = u64::from(width) * u64::from(height);
         if pixels == 0 || pixels > MAX_PIXELS {
             return Err(Error::parse(
                 path,
@@ -97,149 +132,9 @@ impl GrayImage {
                 ),
             ));
         }
-        let size = reader
-            .output_buffer_size()
-            .ok_or_else(|| Error::parse(path, "header", "decoded image does not fit in memory"))?;
-        let mut buf = Vec::new();
-        buf.try_reserve_exact(size).map_err(|e| {
-            Error::parse(path, "header", format!("cannot allocate {size} bytes: {e}"))
-        })?;
-        buf.resize(size, 0u8);
-        let info = reader
-            .next_frame(&mut buf)
-            .map_err(|e| decoding_error(path, "image data", e))?;
-
-        let channels = match info.color_type {
-            png::ColorType::Grayscale => 1,
-            png::ColorType::GrayscaleAlpha => 2,
-            png::ColorType::Rgb => 3,
-            png::ColorType::Rgba => 4,
-            png::ColorType::Indexed => {
-                // EXPAND always removes palettes; reaching this means the decoder changed.
-                return Err(Error::parse(
-                    path,
-                    "image data",
-                    "palette image was not expanded by the decoder",
-                ));
-            }
-        };
-        let bytes_per_sample = match info.bit_depth {
-            png::BitDepth::Eight => 1,
-            png::BitDepth::Sixteen => 2,
-            other => {
-                return Err(Error::parse(
-                    path,
-                    "image data",
-                    format!("unexpected decoded bit depth {other:?} after expansion"),
-                ));
-            }
-        };
-        let (w, h) = (width as usize, height as usize);
-        let bytes_per_pixel = channels * bytes_per_sample;
-        if info.line_size < w * bytes_per_pixel || buf.len() < info.line_size * h {
-            return Err(Error::parse(
-                path,
-                "image data",
-                format!(
-                    "decoded rows of {} bytes are too short for {w} pixels of {bytes_per_pixel} bytes",
-                    info.line_size
-                ),
-            ));
-        }
-
-        let mut data = vec![0f32; w * h];
-        data.par_chunks_mut(w)
-            .zip(buf.par_chunks(info.line_size))
-            .for_each(|(out, line)| {
-                for (o, px) in out.iter_mut().zip(line.chunks_exact(bytes_per_pixel)) {
-                    let sample = |i: usize| -> f32 {
-                        if bytes_per_sample == 1 {
-                            px[i] as f32
-                        } else {
-                            // PNG stores 16-bit samples big-endian.
-                            u16::from_be_bytes([px[2 * i], px[2 * i + 1]]) as f32 / 257.0
-                        }
-                    };
-                    *o = if channels <= 2 {
-                        sample(0)
-                    } else {
-                        0.299 * sample(0) + 0.587 * sample(1) + 0.114 * sample(2)
-                    };
-                }
-            });
-        Ok(GrayImage {
-            width,
-            height,
-            data,
-        })
-    }
-
-    /// Loads a PNG or baseline/progressive JPEG, told apart by their magic bytes (COLMAP
-    /// workspaces hold either), as luminance.
-    pub fn load(path: &Path) -> Result<GrayImage> {
-        let mut magic = [0u8; 3];
-        let mut file = File::open(path).map_err(|e| Error::io(path, e))?;
-        std::io::Read::read_exact(&mut file, &mut magic).map_err(|e| {
-            if e.kind() == std::io::ErrorKind::UnexpectedEof {
-                Error::parse(path, "header", "shorter than any image header")
-            } else {
-                // A read that failed is not a malformed image (the build decides what it is).
-                Error::io(path, e)
-            }
-        })?;
-        if magic == [0xFF, 0xD8, 0xFF] {
-            Self::load_jpeg(path)
-        } else {
-            Self::load_png(path)
-        }
-    }
-
-    /// Loads a JPEG (8-bit gray, 16-bit gray or RGB) as luminance (Rec.601 weights for colour).
-    pub fn load_jpeg(path: &Path) -> Result<GrayImage> {
-        let file = File::open(path).map_err(|e| Error::io(path, e))?;
-        let mut decoder = jpeg_decoder::Decoder::new(BufReader::new(file));
-        let bad = |stage: &str, e: jpeg_decoder::Error| match e {
-            jpeg_decoder::Error::Io(io) => Error::io(path, io),
-            other => Error::parse(path, format!("JPEG {stage}"), other),
-        };
-        decoder.read_info().map_err(|e| bad("header", e))?;
-        let info = decoder
-            .info()
-            .ok_or_else(|| Error::parse(path, "JPEG header", "no frame header"))?;
-        let (width, height) = (u32::from(info.width), u32::from(info.height));
-        let pixels = u64::from(width) * u64::from(height);
-        if pixels == 0 || pixels > MAX_PIXELS {
-            return Err(Error::parse(
-                path,
-                "JPEG header",
-                format!(
-                    "image size {width}x{height} is unsupported (need 1..={MAX_PIXELS} pixels)"
-                ),
-            ));
-        }
-        let raw = decoder.decode().map_err(|e| bad("image data", e))?;
-        let n = pixels as usize;
-        let data: Vec<f32> = match info.pixel_format {
-            jpeg_decoder::PixelFormat::L8 if raw.len() >= n => raw[..n].iter().map(|&v| f32::from(v)).collect(),
-            jpeg_decoder::PixelFormat::L16 if raw.len() >= 2 * n => raw
-                .chunks_exact(2)
-                .take(n)
-                .map(|b| f32::from(u16::from_be_bytes([b[0], b[1]])) / 257.0)
-                .collect(),
-            jpeg_decoder::PixelFormat::RGB24 if raw.len() >= 3 * n => raw
-                .chunks_exact(3)
-                .take(n)
-                .map(|p| 0.299 * f32::from(p[0]) + 0.587 * f32::from(p[1]) + 0.114 * f32::from(p[2]))
-                .collect(),
-            other => {
-                return Err(Error::parse(
-                    path,
-                    "JPEG image data",
-                    format!("pixel format {other:?} with {} decoded bytes is not supported (gray or RGB only)", raw.len()),
-                ))
-            }
-        };
-        GrayImage::new(width, height, data)
+        let image =
+            DynamicImage::from_decoder(decoder).map_err(|e| image_error(path, "image data", e))?;
+        GrayImage::new(width, height, luminance(path, image)?)
     }
 
     /// Bilinear interpolation at array coordinates `(col, row)` (pixel centres at integers).
@@ -271,10 +166,48 @@ impl GrayImage {
     }
 }
 
-/// Maps a `png` decoding error to the crate error, keeping I/O errors as [`Error::Io`].
-fn decoding_error(path: &Path, stage: &str, e: png::DecodingError) -> Error {
+/// An `image` error as the crate error: I/O stays [`Error::Io`] (a failing read is not a
+/// malformed image), everything else is a [`Error::Parse`] naming the file and the stage.
+fn image_error(path: &Path, stage: &str, e: ImageError) -> Error {
     match e {
-        png::DecodingError::IoError(io) => Error::io(path, io),
-        other => Error::parse(path, format!("PNG {stage}"), other),
+        ImageError::IoError(io) => Error::io(path, io),
+        other => Error::parse(path, stage, other),
     }
+}
+
+/// Rec.601 luma of 8- or 16-bit samples (16-bit scaled by 1/257 to 0..=255).
+fn luminance(path: &Path, image: DynamicImage) -> Result<Vec<f32>> {
+    fn luma<const N: usize, T: Copy + Into<f32> + Send + Sync>(raw: &[T], scale: f32) -> Vec<f32> {
+        raw.par_chunks_exact(N)
+            .map(|px| {
+                let v = |i: usize| px[i].into() * scale;
+                if N <= 2 {
+                    v(0)
+                } else {
+                    0.299 * v(0) + 0.587 * v(1) + 0.114 * v(2)
+                }
+            })
+            .collect()
+    }
+    const WIDE: f32 = 1.0 / 257.0;
+    Ok(match image {
+        DynamicImage::ImageLuma8(b) => luma::<1, u8>(b.as_raw(), 1.0),
+        DynamicImage::ImageLumaA8(b) => luma::<2, u8>(b.as_raw(), 1.0),
+        DynamicImage::ImageRgb8(b) => luma::<3, u8>(b.as_raw(), 1.0),
+        DynamicImage::ImageRgba8(b) => luma::<4, u8>(b.as_raw(), 1.0),
+        DynamicImage::ImageLuma16(b) => luma::<1, u16>(b.as_raw(), WIDE),
+        DynamicImage::ImageLumaA16(b) => luma::<2, u16>(b.as_raw(), WIDE),
+        DynamicImage::ImageRgb16(b) => luma::<3, u16>(b.as_raw(), WIDE),
+        DynamicImage::ImageRgba16(b) => luma::<4, u16>(b.as_raw(), WIDE),
+        other => {
+            return Err(Error::parse(
+                path,
+                "image data",
+                format!(
+                    "decoded pixel type {:?} is not supported (8- or 16-bit gray or colour)",
+                    other.color()
+                ),
+            ))
+        }
+    })
 }
