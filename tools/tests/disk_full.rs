@@ -112,6 +112,13 @@ fn a_full_tmpfs_fails_commit_and_build_as_disk_full_and_the_store_verifies() {
         .env("SOURCE_DATE_EPOCH", EPOCH)
         .output()
         .unwrap();
+    if o.status.code() == Some(99) {
+        // A user namespace that may not mount tmpfs: same as no namespace (see above).
+        eprintln!(
+            "NOTE: mounting a tmpfs is not permitted here; the tmpfs (ENOSPC) variant did not run"
+        );
+        return;
+    }
     let out = String::from_utf8_lossy(&o.stdout).into_owned();
     let err = stderr(&o);
     assert!(
