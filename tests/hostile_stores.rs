@@ -352,12 +352,12 @@ fn verify_rejects_a_points_table_that_disagrees_with_the_shards() {
     let last = points.iter().rposition(|p| p.n_views >= 2).unwrap();
     points[last].n_views -= 1;
     points[0].n_views += 1;
-    let bytes = encode_points(&points).unwrap();
-    let table = store
-        .put(ObjectKind::Table(TableKind::Points), &bytes)
-        .unwrap();
-    m["tables"]["points"]["id"] = Value::from(table.id.to_hex());
-    m["tables"]["points"]["raw_size"] = Value::from(table.raw_size);
+    put_table(
+        &store,
+        &mut m,
+        TableKind::Points,
+        &encode_points(&points).unwrap(),
+    );
     forge(&store, &m);
     let report = porepatch::load::verify_store(&store, &NoProgress).unwrap();
     assert!(
@@ -368,6 +368,13 @@ fn verify_rejects_a_points_table_that_disagrees_with_the_shards() {
         "{:?}",
         report.problems
     );
+}
+
+/// Stores `bytes` as the table of `kind` and points manifest `m` at it.
+fn put_table(store: &Store, m: &mut Value, kind: TableKind, bytes: &[u8]) {
+    let obj = store.put(ObjectKind::Table(kind), bytes).unwrap();
+    m["tables"][kind.name()]["id"] = Value::from(obj.id.to_hex());
+    m["tables"][kind.name()]["raw_size"] = Value::from(obj.raw_size);
 }
 
 /// Stores `bytes` as a manifest (hashed, so its id is right) under ref `bad`.
@@ -507,19 +514,20 @@ fn verify_checks_the_per_row_rules() {
         let (mut p, mut c, mut r) = (points.clone(), cameras.clone(), pairs.clone());
         edit(&mut p, &mut c, &mut r);
         let mut m = good.clone();
-        for (name, kind, bytes) in [
-            ("points", TableKind::Points, encode_points(&p).unwrap()),
-            ("cameras", TableKind::Cameras, encode_cameras(&c).unwrap()),
-            (
-                "pairs",
-                TableKind::Pairs,
-                encode_pairs(TableKind::Pairs, &r).unwrap(),
-            ),
-        ] {
-            let obj = store.put(ObjectKind::Table(kind), &bytes).unwrap();
-            m["tables"][name]["id"] = Value::from(obj.id.to_hex());
-            m["tables"][name]["raw_size"] = Value::from(obj.raw_size);
-        }
+        put_table(
+            &store,
+            &mut m,
+            TableKind::Points,
+            &encode_points(&p).unwrap(),
+        );
+        put_table(
+            &store,
+            &mut m,
+            TableKind::Cameras,
+            &encode_cameras(&c).unwrap(),
+        );
+        let pairs_bytes = encode_pairs(TableKind::Pairs, &r).unwrap();
+        put_table(&store, &mut m, TableKind::Pairs, &pairs_bytes);
         m["tables"]["cameras"]["rows"] = Value::from(c.len());
         forge(&store, &m);
         let report = porepatch::load::verify_store(&store, &NoProgress).unwrap();

@@ -70,18 +70,15 @@ fn check_version(store: &Store, id: &str) -> Result<()> {
         };
         check_shard_rows(&ds, s, columns, &points, &images)?;
     }
-    for (name, pairs) in [
-        ("pairs", Some(ds.pairs()?)),
-        ("pairs_hard", ds.pairs_hard()?),
-    ] {
-        if let Some(row) = pairs.iter().flatten().position(|p| p.patch_a == p.patch_b) {
-            return Err(rule(
-                &ds,
-                format!(
-                    "{name}[{row}] pairs patch {} with itself",
-                    pairs.as_ref().map_or(0, |p| p[row].patch_a)
-                ),
-            ));
+    let hard = ds.pairs_hard()?.unwrap_or_default();
+    for (name, pairs) in [("pairs", &ds.pairs()?), ("pairs_hard", &hard)] {
+        if let Some((row, p)) = pairs
+            .iter()
+            .enumerate()
+            .find(|(_, p)| p.patch_a == p.patch_b)
+        {
+            let reason = format!("{name}[{row}] pairs patch {} with itself", p.patch_a);
+            return Err(rule(&ds, reason));
         }
     }
     Ok(())

@@ -478,37 +478,7 @@ impl Store {
     pub fn raw_file(&self, obj: &ObjectRef, verify: bool) -> Result<PathBuf> {
         let path = match self.encoding {
             Encoding::Raw => self.object_path(&obj.id),
-            Encoding::Zstd => {
-                let cached = self.cache_path(&obj.id);
-                if cached.is_file() {
-                    // A cache entry is derived data that anything may have damaged since it was
-                    // written: it is re-hashed before use, and a bad one is rebuilt from the
-                    // object, never served (SPEC.md §2.3).
-                    let check = self.check_raw_file(
-                        &cached,
-                        &obj.id,
-                        obj.kind.as_str(),
-                        Some(obj.raw_size),
-                        true,
-                    );
-                    match check {
-                        Ok(_) => return Ok(cached),
-                        Err(Error::HashMismatch { .. } | Error::SizeMismatch { .. }) => {
-                            // Another reader may have removed it first.
-                            match fs::remove_file(&cached) {
-                                Err(e) if !fsutil::is_not_found(&e) => {
-                                    return Err(Error::io(&cached, e))
-                                }
-                                _ => {}
-                            }
-                        }
-                        Err(other) => return Err(other),
-                    }
-                }
-                // Materializing verifies the hash of every byte it writes.
-                self.materialize(obj, &cached)?;
-                return Ok(cached);
-            }
+            Encoding::Zstd => return self.cached_copy(obj),
         };
         self.check_raw_file(
             &path,
@@ -518,6 +488,30 @@ impl Store {
             verify,
         )?;
         Ok(path)
+    }
+
+    /// The `cache/` copy of a zstd store's object: a cache entry is derived data that anything
+    /// may have damaged since it was written, so it is re-hashed before use, and a bad one is
+    /// rebuilt from the object, never served (SPEC.md §2.3).
+    fn cached_copy(&self, obj: &ObjectRef) -> Result<PathBuf> {
+        let cached = self.cache_path(&obj.id);
+        if cached.is_file() {
+            let kind = obj.kind.as_str();
+            match self.check_raw_file(&cached, &obj.id, kind, Some(obj.raw_size), true) {
+                Ok(_) => return Ok(cached),
+                Err(Error::HashMismatch { .. } | Error::SizeMismatch { .. }) => {
+                    // Another reader may have removed it first.
+                    match fs::remove_file(&cached) {
+                        Err(e) if !fsutil::is_not_found(&e) => return Err(Error::io(&cached, e)),
+                        _ => {}
+                    }
+                }
+                Err(other) => return Err(other),
+            }
+        }
+        // Materializing verifies the hash of every byte it writes.
+        self.materialize(obj, &cached)?;
+        Ok(cached)
     }
 
     fn materialize(&self, obj: &ObjectRef, target: &Path) -> Result<()> {
