@@ -541,3 +541,20 @@ fn verify_checks_the_per_row_rules() {
         );
     }
 }
+
+#[test]
+fn verify_bounds_a_forged_zstd_shard_size_by_its_rows() {
+    let (_dir, store, good) = good(Encoding::Zstd);
+    let mut m = good.clone();
+    m["shards"][0]["raw_size"] = Value::from(1u64 << 40);
+    forge(&store, &m);
+    let report = porepatch::load::verify_store(&store, &NoProgress).unwrap();
+    assert!(
+        report
+            .problems
+            .iter()
+            .any(|p| p.kind == "version" && p.problem.contains("declared raw_size")),
+        "{:?}",
+        report.problems
+    );
+}

@@ -93,6 +93,11 @@ fn layout(rows: usize) -> Option<([usize; 6], usize, usize)> {
     Some((starts, body, size))
 }
 
+/// The exact file size of a shard of `rows` rows (SPEC.md §3.2); `None` beyond memory.
+pub fn shard_size(rows: u64) -> Option<u64> {
+    layout(usize::try_from(rows).ok()?).map(|(_, _, size)| size as u64)
+}
+
 /// The header and tail of a shard of `rows` rows (the template with its integers patched).
 fn frame(rows: usize, starts: &[usize; 6], body: usize) -> (Vec<u8>, Vec<u8>) {
     let (header, tail) = template();

@@ -10,7 +10,7 @@ use std::collections::HashMap;
 
 use super::{Dataset, OpenOptions};
 use crate::error::{Error, Result};
-use crate::format::shard::{decode_shard, ShardColumns};
+use crate::format::shard::{decode_shard, shard_size, ShardColumns};
 use crate::format::{CameraRow, ObjectKind, PointRow};
 use crate::progress::Progress;
 use crate::store::{Encoding, Problem, Store, VerifyReport};
@@ -58,7 +58,10 @@ fn check_version(store: &Store, id: &str) -> Result<()> {
         let columns = if store.encoding() == Encoding::Raw {
             ds.shard(s)?
         } else {
-            let bytes = store.get(&r.id, ObjectKind::Shard, Some(r.raw_size), u64::MAX)?;
+            // Bounded by the size its rows give, so a forged raw_size cannot make the decoder
+            // fill memory before decode_shard would refuse the size.
+            let limit = shard_size(r.rows).unwrap_or(0);
+            let bytes = store.get(&r.id, ObjectKind::Shard, Some(r.raw_size), limit)?;
             decoded = decode_shard(
                 &r.id.to_hex(),
                 bytes.into(),
