@@ -14,7 +14,9 @@
 //!   (`Dataset::gather` vs `gather_from` over the `Vec`: the same parallel code);
 //! - `gather_f32_32`: the same batch to 32×32 f32, per-patch normalized;
 //! - `sequential`: every patch in order (each shard's pixels vs the whole `Vec`), one byte per
-//!   64-byte cache line summed.
+//!   64-byte cache line summed;
+//! - `open`: `Dataset::open` (`open`) against reading and hashing the objects it reads (`read`),
+//!   per label.
 //!
 //! Random batches come from a precomputed pool (fixed seed), a different one each iteration.
 //!
@@ -29,10 +31,11 @@ use std::time::{Duration, Instant};
 
 use criterion::{criterion_group, criterion_main, Criterion, SamplingMode, Throughput};
 
-use porepatch::format::{PATCH_BYTES, PATCH_SIZE};
+use porepatch::format::{ObjectKind, TableKind, PATCH_BYTES, PATCH_SIZE};
 use porepatch::load::gather::{gather_f32_from, gather_from};
 use porepatch::procedural::{procedural_provenance, ProceduralSpec};
 use porepatch::rng::SplitMix64;
+use porepatch::store::{MAX_MANIFEST_BYTES, MAX_TABLE_BYTES};
 use porepatch::writer::{PatchInput, PointInput};
 use porepatch::{
     CommitOptions, Dataset, Encoding, Error, NoProgress, Normalize, PairSource, RefExpect, Result,
@@ -321,11 +324,44 @@ fn loader(c: &mut Criterion) {
         g.finish();
     }
 
+    open_group(c, &store, &ds);
+
     drop(ds);
     drop(store);
     if let Err(e) = dir.close() {
         eprintln!("porepatch loader bench: could not remove the temp store: {e}");
     }
+}
+
+/// `open`: [`Dataset::open`] (the manifest and the subjects and points tables read, hash-checked,
+/// decoded, checked canonical and cross-checked) against `read`, the part no reader can skip:
+/// resolving the ref and reading the same objects hash-verified. Elements = labels.
+fn open_group(c: &mut Criterion, store: &Store, ds: &Dataset) {
+    let manifest = ds.manifest();
+    let tables = [TableKind::Subjects, TableKind::Points]
+        .map(|kind| manifest.tables.get(kind).expect("a required table").clone());
+    let mut g = c.benchmark_group("open");
+    g.throughput(Throughput::Elements(ds.num_labels() as u64));
+    g.bench_function("open", |b| {
+        b.iter(|| Dataset::open(store, REF).expect("open").len())
+    });
+    g.bench_function("read", |b| {
+        b.iter(|| {
+            let id = store.resolve(REF).expect("resolve");
+            let manifest = store
+                .get(&id, ObjectKind::Manifest, None, MAX_MANIFEST_BYTES)
+                .expect("manifest bytes");
+            let mut total = manifest.len();
+            for t in &tables {
+                let bytes = store
+                    .get(&t.id, t.kind, Some(t.raw_size), MAX_TABLE_BYTES)
+                    .expect("table bytes");
+                total += bytes.len();
+            }
+            total
+        })
+    });
+    g.finish();
 }
 
 criterion_group! {

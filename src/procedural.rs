@@ -194,7 +194,8 @@ pub fn procedural_provenance(spec: &ProceduralSpec) -> Provenance {
     options.insert("labels_per_subject".into(), spec.labels_per_subject.into());
     options.insert("views".into(), spec.views.into());
     options.insert("test_every".into(), spec.test_every.into());
-    options.insert("seed".into(), spec.seed.into());
+    // A u64 may exceed 2^53 - 1, the largest integer a canonical manifest holds (SPEC.md §5.1).
+    options.insert("seed".into(), spec.seed.to_string().into());
     Provenance {
         generator: Generator {
             name: "procedural".into(),

@@ -2,8 +2,8 @@
 //! (SPEC.md §4.4), bootstrap replicates (§8.4), samplers and synthetic data all draw from it, so
 //! any implementation that follows the spec reproduces them bit for bit.
 //!
-//! It implements `rand_core` 0.10's [`TryRng`](rand_core::TryRng) (hence
-//! [`Rng`](rand_core::Rng)) and [`SeedableRng`], so rand's shuffles and distributions run on the
+//! It implements `rand_core` 0.10's [`rand_core::TryRng`] (hence
+//! [`rand_core::Rng`]) and [`SeedableRng`], so rand's shuffles and distributions run on the
 //! spec'd stream:
 //!
 //! - `next_u64` is the SplitMix64 step below; `next_u32` is the high 32 bits of `next_u64`;

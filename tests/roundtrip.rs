@@ -7,9 +7,11 @@ use std::collections::BTreeSet;
 
 use common::{expected, hand_made, options, temp_store, write_version, Expected, Input};
 use porepatch::format::{PairRow, Split, SubjectStatus, PATCH_BYTES};
-use porepatch::procedural::{procedural_subject, ProceduralSpec};
+use porepatch::procedural::{procedural_subject, write_procedural_version, ProceduralSpec};
 use porepatch::rng::SplitMix64;
-use porepatch::{Dataset, Encoding, Normalize, PairSource, RefExpect, Store, VersionId};
+use porepatch::{
+    Dataset, Encoding, NoProgress, Normalize, PairSource, RefExpect, Store, VersionId,
+};
 
 fn open_ref(store: &Store, id: &VersionId) -> Dataset {
     store.set_ref("main", id, RefExpect::Any).expect("set_ref");
@@ -79,6 +81,27 @@ fn small_spec() -> ProceduralSpec {
         test_every: 2,
         seed: 9,
     }
+}
+
+/// Every u64 seed fits a canonical manifest: as a decimal string (SPEC.md §5.1), since a JSON
+/// number holds integers only up to 2^53 - 1.
+#[test]
+fn procedural_version_records_a_full_u64_seed() {
+    let (_dir, store) = temp_store(Encoding::Raw);
+    let spec = ProceduralSpec {
+        seed: u64::MAX,
+        ..small_spec()
+    };
+    let id = write_procedural_version(&store, &spec, "big-seed", &NoProgress).unwrap();
+    let json: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(store.object_path(&id)).unwrap()).unwrap();
+    let seed = u64::MAX.to_string();
+    assert_eq!(
+        json["provenance"]["builder"]["options"]["seed"],
+        seed.as_str()
+    );
+    assert_eq!(json["pair_source"]["seed"], seed.as_str());
+    assert!(!Dataset::open(&store, "big-seed").unwrap().is_empty());
 }
 
 #[test]

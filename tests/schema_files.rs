@@ -1,4 +1,5 @@
-//! The Rust schemas and the published `schema/*.json` files agree exactly.
+//! The Rust schemas and the published `schema/*.json` files agree exactly; the lock file keeps
+//! one version of each codec crate.
 
 mod common;
 
@@ -164,4 +165,20 @@ fn committed_manifest_has_every_required_member() {
     let text = std::str::from_utf8(&bytes).unwrap();
     assert!(text.starts_with("{\"created\":"), "{}", &text[..40]);
     assert_eq!(serde_json::to_string(&m).unwrap(), text);
+}
+
+/// One version of each compression crate in the lock file (issue 9 §7): two zstd versions would
+/// build libzstd's bindings twice and let the store and tch disagree on the codec.
+#[test]
+fn lock_file_holds_one_version_of_each_codec_crate() {
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("Cargo.lock");
+    let lock = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{path:?}: {e}"));
+    for krate in ["zstd", "zstd-safe", "zstd-sys"] {
+        let line = format!("name = \"{krate}\"");
+        let versions = lock.lines().filter(|l| l.trim() == line).count();
+        assert_eq!(
+            versions, 1,
+            "{krate} appears {versions} times in Cargo.lock"
+        );
+    }
 }

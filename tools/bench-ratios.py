@@ -2,7 +2,8 @@
 """Patches/s and mmap/ram ratios from the criterion results of `cargo bench --bench loader`.
 
 Reads target/criterion/<group>/<mmap|ram>/new/{estimates,benchmark}.json and prints, per
-group: mmap patches/s, ram patches/s and mmap/ram. Time per iteration is criterion's slope
+group: mmap patches/s, ram patches/s and mmap/ram; for the `open` group, labels/s of
+`Dataset::open` and of its baseline (`read`: the same objects read and hashed) and open/read. Time per iteration is criterion's slope
 estimate (what its `thrpt:` line uses), or the mean where there is no slope (flat sampling).
 
     python3 tools/bench-ratios.py [--dir target/criterion] [--stat slope|mean|median]
@@ -17,8 +18,10 @@ import json
 import os
 import sys
 
-GROUPS = ["single", "gather_u8", "gather_f32_32", "sequential"]
+GROUPS = ["single", "gather_u8", "gather_f32_32", "sequential", "open"]
 FUNCTIONS = ("mmap", "ram")
+# Groups whose two functions are named otherwise: (measured, baseline).
+PAIRS = {"open": ("open", "read")}
 # The issue's target applies to the batch gathers.
 TARGETED = {"gather_u8", "gather_f32_32"}
 
@@ -88,7 +91,9 @@ def main():
 
     rows = []
     for g in groups:
-        r = {f: per_second(os.path.join(args.dir, g, f), args.stat) for f in FUNCTIONS}
+        names = PAIRS.get(g, FUNCTIONS)
+        r = {f: per_second(os.path.join(args.dir, g, n), args.stat)
+             for f, n in zip(FUNCTIONS, names)}
         if r["mmap"] is None and r["ram"] is None:
             continue
         mmap = r["mmap"][0] if r["mmap"] else None
@@ -132,6 +137,8 @@ def main():
                 note,
             )
         )
+    if any(row["group"] in PAIRS for row in rows):
+        print("(open: labels/s of Dataset::open and of reading its objects; ratio open/read)")
     print("(%s estimate; %s)" % (args.stat, args.dir))
     return 0
 

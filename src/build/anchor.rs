@@ -123,11 +123,6 @@ impl KeypointGrid {
         self.items.is_empty()
     }
 
-    /// The cell side length in use (the requested one unless [`KeypointGrid::new`] enlarged it).
-    pub fn cell_size(&self) -> f64 {
-        self.cell
-    }
-
     /// The keypoint nearest to `(x, y)` with Euclidean distance `<= max_dist`, as
     /// `(keypoint index, distance)`.
     ///

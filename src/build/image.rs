@@ -54,7 +54,7 @@ impl GrayImage {
 
     /// Whether `data` holds exactly `width * height` values (the invariant every reader relies
     /// on; the fields are public, so it is checked rather than assumed).
-    pub fn is_consistent(&self) -> bool {
+    pub(crate) fn is_consistent(&self) -> bool {
         self.data.len() as u64 == self.width as u64 * self.height as u64
     }
 

@@ -200,7 +200,8 @@ fn provenance(options: &BuildOptions, subjects_with_keypoint_files: usize) -> Pr
     opts.insert("depth_tolerance".into(), json_value(&p.depth_tolerance));
     opts.insert("dog".into(), json_value(d));
     opts.insert("pairs".into(), options.pairs.into());
-    opts.insert("pair_seed".into(), options.pair_seed.into());
+    // A u64 may exceed 2^53 - 1, the largest integer a canonical manifest holds (SPEC.md §5.1).
+    opts.insert("pair_seed".into(), options.pair_seed.to_string().into());
     opts.insert("shard_bytes".into(), options.shard_bytes.into());
     Provenance {
         generator: options.generator.clone(),

@@ -232,7 +232,7 @@ fn write_rigs_text(dir: &Path, rec: &Reconstruction) -> Result<()> {
 }
 
 /// Images in record order: `image_order` first, then the rest by id.
-pub fn ordered_images(rec: &Reconstruction) -> Vec<&Image> {
+pub(crate) fn ordered_images(rec: &Reconstruction) -> Vec<&Image> {
     let mut out: Vec<&Image> = rec
         .image_order
         .iter()

@@ -23,14 +23,14 @@ pub struct BootstrapCi {
 
 /// The generator of replicate `b`: SplitMix64 started at `seed XOR first_output(SplitMix64(b))`,
 /// so replicates use unrelated streams and any replicate can be recomputed alone.
-pub fn replicate_rng(seed: u64, b: usize) -> SplitMix64 {
+pub(crate) fn replicate_rng(seed: u64, b: usize) -> SplitMix64 {
     let mix = SplitMix64::new(b as u64).next_u64();
     SplitMix64::new(seed ^ mix)
 }
 
 /// The `q`-quantile (0 ≤ q ≤ 1) of sorted values with linear interpolation between closest ranks
 /// (numpy's default `percentile` method). NaN for no values.
-pub fn quantile_sorted(sorted: &[f64], q: f64) -> f64 {
+pub(crate) fn quantile_sorted(sorted: &[f64], q: f64) -> f64 {
     if sorted.is_empty() {
         return f64::NAN;
     }
@@ -44,7 +44,7 @@ pub fn quantile_sorted(sorted: &[f64], q: f64) -> f64 {
 /// One bootstrap replicate: P draws with replacement among the positives and N among the
 /// negatives, laid out in input order (so [`Compat::HardNet`] ties keep their input order), then
 /// FPR at `recall`.
-pub fn replicate(
+pub(crate) fn replicate(
     distances: &[f32],
     is_match: &[bool],
     positives: &[u32],

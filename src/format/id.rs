@@ -22,7 +22,7 @@ impl ObjectId {
     }
 
     /// Wraps a finished incremental hash.
-    pub fn from_hash(hash: blake3::Hash) -> Self {
+    pub(crate) fn from_hash(hash: blake3::Hash) -> Self {
         ObjectId(*hash.as_bytes())
     }
 

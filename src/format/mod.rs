@@ -3,7 +3,7 @@
 pub mod id;
 pub mod jcs;
 pub mod manifest;
-pub mod parquet;
+mod parquet;
 pub mod shard;
 pub mod tables;
 

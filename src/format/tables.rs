@@ -4,7 +4,8 @@
 //! format may append columns without breaking this reader.
 
 use super::id::{ObjectKind, TableKind};
-use super::parquet::{self, Column, ColumnType, Table};
+use super::parquet::{self, Column, Table};
+pub use super::parquet::{ColumnType, Strings, ROW_GROUP_ROWS};
 use crate::error::{Error, Result};
 
 /// Whether a subject produced patches.
@@ -197,7 +198,7 @@ pub fn table_schema(kind: TableKind) -> &'static [(&'static str, ColumnType)] {
 }
 
 fn strings<'a>(it: impl Iterator<Item = &'a str>) -> Column {
-    Column::Utf8(it.map(str::to_string).collect())
+    Column::Utf8(it.collect())
 }
 
 /// Encodes `columns` (in `kind`'s schema order) as the canonical Parquet bytes of a table.
@@ -378,7 +379,6 @@ macro_rules! getters {
 }
 
 getters! {
-    utf8s: Utf8 => String;
     nullable_utf8s: NullableUtf8 => Option<String>;
     bools: Bool => bool;
     u8s: UInt8 => u8;
@@ -391,6 +391,14 @@ getters! {
 }
 
 impl TableData {
+    /// A `Utf8` (non-null) column.
+    pub fn utf8s(&self, name: &str) -> Result<&Strings> {
+        match self.column(name, ColumnType::Utf8)? {
+            Column::Utf8(v) => Ok(v),
+            _ => unreachable!("column() checked the type"),
+        }
+    }
+
     /// Decodes `table:subjects`.
     pub fn subjects(&self) -> Result<Vec<SubjectRow>> {
         let ids = self.utf8s("id")?;
@@ -402,7 +410,7 @@ impl TableData {
         let n_patches = self.u64s("n_patches")?;
         let mut out = Vec::with_capacity(ids.len());
         for (i, id) in ids.iter().enumerate() {
-            let status = match status[i].as_str() {
+            let status = match &status[i] {
                 "ok" => SubjectStatus::Ok,
                 "failed" => SubjectStatus::Failed,
                 other => {
@@ -412,11 +420,11 @@ impl TableData {
             let split = Split::parse(&split[i]).ok_or_else(|| {
                 self.bad(format!(
                     "row {i}: split {:?} is not train|test|holdout",
-                    split[i]
+                    &split[i]
                 ))
             })?;
             out.push(SubjectRow {
-                id: id.clone(),
+                id: id.to_string(),
                 status,
                 reason: reason[i].clone(),
                 split,
@@ -443,11 +451,11 @@ impl TableData {
         let (tx, ty, tz) = (f("tx")?, f("ty")?, f("tz")?);
         Ok((0..subject.len())
             .map(|i| CameraRow {
-                subject: subject[i].clone(),
+                subject: subject[i].to_string(),
                 image_id: image_id[i],
-                name: name[i].clone(),
+                name: name[i].to_string(),
                 model_id: model_id[i],
-                model_name: model_name[i].clone(),
+                model_name: model_name[i].to_string(),
                 width: width[i],
                 height: height[i],
                 params: params[i].clone(),
@@ -472,7 +480,7 @@ impl TableData {
         let anchor = f32s("anchor_dist_px")?;
         Ok((0..subject.len())
             .map(|i| PointRow {
-                subject: subject[i].clone(),
+                subject: subject[i].to_string(),
                 point_id: point_id[i],
                 label: label[i],
                 xyz: [x[i], y[i], z[i]],

@@ -128,7 +128,7 @@ impl SynthOptions {
     }
 
     /// The split of subject `index`.
-    pub fn split_of(&self, index: usize) -> Split {
+    pub(crate) fn split_of(&self, index: usize) -> Split {
         if self.test_every > 0 && index % self.test_every == self.test_every - 1 {
             Split::Test
         } else {
@@ -138,7 +138,7 @@ impl SynthOptions {
 
     /// How subject `index` is broken on purpose, if it is (the failing subjects cycle through
     /// the [`SynthFailure`] kinds).
-    pub fn failure_of(&self, index: usize) -> Option<SynthFailure> {
+    pub(crate) fn failure_of(&self, index: usize) -> Option<SynthFailure> {
         if self.fail_every == 0 || index % self.fail_every != self.fail_every - 1 {
             return None;
         }
@@ -188,7 +188,7 @@ pub struct SynthSummary {
 }
 
 /// The subject id of index `i`.
-pub fn subject_id(i: usize) -> String {
+pub(crate) fn subject_id(i: usize) -> String {
     format!("s{i:03}")
 }
 

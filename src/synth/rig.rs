@@ -64,7 +64,7 @@ impl SynthCamera {
     }
 
     /// The COLMAP camera record (camera id = image id).
-    pub fn colmap_camera(&self) -> Camera {
+    pub(crate) fn colmap_camera(&self) -> Camera {
         Camera {
             camera_id: self.image_id,
             model: CameraModel::Pinhole,

@@ -19,7 +19,7 @@ import pytest
 from sklearn.metrics import average_precision_score, roc_auc_score, roc_curve
 
 REPO = Path(__file__).resolve().parents[2]
-BIN = os.environ.get("POREPATCH_BIN", str(REPO / "target" / "release" / "porepatch"))
+BIN = os.environ.get("POREPATCH_BIN", str(REPO / "target" / "debug" / "porepatch"))
 RECALL = 0.95
 
 

@@ -21,7 +21,7 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[2]
 SCHEMA_DIR = REPO / "schema"
-BIN = os.environ.get("POREPATCH_BIN", str(REPO / "target" / "release" / "porepatch"))
+BIN = os.environ.get("POREPATCH_BIN", str(REPO / "target" / "debug" / "porepatch"))
 REF = "demo"
 # Small enough to run in a second, big enough for several shards, a test split and pairs.
 SUBJECTS, LABELS, VIEWS = 4, 200, 5

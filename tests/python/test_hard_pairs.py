@@ -14,7 +14,7 @@ import pyarrow.parquet as pq
 import pytest
 
 REPO = Path(__file__).resolve().parents[2]
-BIN = os.environ.get("POREPATCH_BIN", str(REPO / "target" / "release" / "porepatch"))
+BIN = os.environ.get("POREPATCH_BIN", str(REPO / "target" / "debug" / "porepatch"))
 K = 3
 
 

@@ -14,7 +14,7 @@ import pyarrow.parquet as pq
 from independent_writer import es_number, import_ubc, jcs
 
 REPO = Path(__file__).resolve().parents[2]
-BIN = os.environ.get("POREPATCH_BIN", str(REPO / "target" / "release" / "porepatch"))
+BIN = os.environ.get("POREPATCH_BIN", str(REPO / "target" / "debug" / "porepatch"))
 EPOCH = 1_700_000_000
 
 

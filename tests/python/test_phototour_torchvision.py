@@ -19,7 +19,7 @@ import torchvision  # installed by .ci/run: this is the real client, never skipp
 from PIL import Image
 
 REPO = Path(__file__).resolve().parents[2]
-BIN = os.environ.get("POREPATCH_BIN", str(REPO / "target" / "release" / "porepatch"))
+BIN = os.environ.get("POREPATCH_BIN", str(REPO / "target" / "debug" / "porepatch"))
 REF = "demo"
 # torchvision's reader calls PIL's deprecated Image.getdata once per patch.
 pytestmark = pytest.mark.filterwarnings("ignore:.*getdata is deprecated:DeprecationWarning")

@@ -291,6 +291,9 @@ fn build_records_generator_weights_training_version_and_parents() {
         "HyNet",
         "--generator-weights",
         s(&weights),
+        // A seed above 2^53 - 1 is recorded as a decimal string (SPEC.md §5.1), not refused.
+        "--seed",
+        "18446744073709551615",
     ];
     second.extend_from_slice(&common);
     ok(&second);
@@ -303,6 +306,9 @@ fn build_records_generator_weights_training_version_and_parents() {
     assert_eq!(g["weights_blake3"], want.as_str());
     assert_eq!(g["trained_on"], v1.as_str());
     assert_eq!(m["parents"][0], v1.as_str());
+    let options = &m["provenance"]["builder"]["options"];
+    assert_eq!(options["pair_seed"], "18446744073709551615");
+    assert_eq!(m["pair_source"]["seed"], "18446744073709551615");
     let log = ok(&["log", s(&store)]);
     assert_eq!(log.lines().count(), 2, "{log}");
     // Compare-and-swap: a build that expects another value of the ref is refused.

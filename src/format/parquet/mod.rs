@@ -64,10 +64,75 @@ impl ColumnType {
     }
 }
 
+/// A non-null UTF-8 column: every value in one buffer with its end offsets, so that decoding a
+/// table of a million rows does not allocate a million strings.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct Strings {
+    data: String,
+    /// `ends[i]` is the end of value `i` in `data` (its start is `ends[i - 1]`, or 0).
+    ends: Vec<usize>,
+}
+
+impl Strings {
+    /// Number of values.
+    pub fn len(&self) -> usize {
+        self.ends.len()
+    }
+
+    /// True when there is no value.
+    pub fn is_empty(&self) -> bool {
+        self.ends.is_empty()
+    }
+
+    /// Value `i`, or `None` past the end.
+    pub fn get(&self, i: usize) -> Option<&str> {
+        let end = *self.ends.get(i)?;
+        let start = if i == 0 { 0 } else { self.ends[i - 1] };
+        // Invariant: `push` records char boundaries of `data`, in increasing order.
+        Some(&self.data[start..end])
+    }
+
+    /// The values in order.
+    pub fn iter(&self) -> impl ExactSizeIterator<Item = &str> + '_ {
+        (0..self.len()).map(|i| &self[i])
+    }
+
+    /// Room for `values` more values of `bytes` bytes in all.
+    pub(crate) fn reserve(&mut self, values: usize, bytes: usize) {
+        self.data.reserve(bytes);
+        self.ends.reserve(values);
+    }
+
+    pub(crate) fn push(&mut self, value: &str) {
+        self.data.push_str(value);
+        self.ends.push(self.data.len());
+    }
+}
+
+impl std::ops::Index<usize> for Strings {
+    type Output = str;
+
+    /// Value `i`; panics past the end, like a slice.
+    fn index(&self, i: usize) -> &str {
+        match self.get(i) {
+            Some(s) => s,
+            None => panic!("index {i} out of range for {} strings", self.len()),
+        }
+    }
+}
+
+impl<S: AsRef<str>> FromIterator<S> for Strings {
+    fn from_iter<I: IntoIterator<Item = S>>(iter: I) -> Self {
+        let mut out = Strings::default();
+        iter.into_iter().for_each(|s| out.push(s.as_ref()));
+        out
+    }
+}
+
 /// The values of one column.
 #[derive(Clone, Debug, PartialEq)]
 pub(crate) enum Column {
-    Utf8(Vec<String>),
+    Utf8(Strings),
     NullableUtf8(Vec<Option<String>>),
     Bool(Vec<bool>),
     UInt8(Vec<u8>),
@@ -113,7 +178,7 @@ impl Column {
     /// An empty column of `ty`.
     fn empty(ty: ColumnType) -> Column {
         match ty {
-            ColumnType::Utf8 => Column::Utf8(Vec::new()),
+            ColumnType::Utf8 => Column::Utf8(Strings::default()),
             ColumnType::NullableUtf8 => Column::NullableUtf8(Vec::new()),
             ColumnType::Bool => Column::Bool(Vec::new()),
             ColumnType::UInt8 => Column::UInt8(Vec::new()),

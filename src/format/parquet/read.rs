@@ -4,7 +4,8 @@
 
 use super::thrift::{read_struct, Value};
 use super::write::{
-    encode, BOOLEAN, BYTE_ARRAY, DOUBLE, FLOAT, INT32, INT64, OPTIONAL, REPEATED, REQUIRED,
+    encode_with_capacity, BOOLEAN, BYTE_ARRAY, DOUBLE, FLOAT, INT32, INT64, OPTIONAL, REPEATED,
+    REQUIRED,
 };
 use super::{Column, ColumnType, Table, ROW_GROUP_ROWS};
 
@@ -76,7 +77,7 @@ fn nonneg(v: Option<i64>, what: &str) -> Result<u64, String> {
 }
 
 fn check_canonical(bytes: &[u8], table: &Table) -> Result<(), String> {
-    let canonical = encode(table)?;
+    let canonical = encode_with_capacity(table, bytes.len())?;
     if canonical != bytes {
         let at = crate::format::first_difference(&canonical, bytes);
         return Err(format!(
@@ -270,10 +271,10 @@ impl<'a> Page<'a> {
         Err("a varint longer than 64 bits".into())
     }
 
-    fn string(&mut self) -> Result<String, String> {
+    fn str(&mut self) -> Result<&'a str, String> {
         let n = self.u32()? as usize;
         let raw = self.take(n)?;
-        String::from_utf8(raw.to_vec()).map_err(|_| "a string that is not UTF-8".to_string())
+        std::str::from_utf8(raw).map_err(|_| "a string that is not UTF-8".to_string())
     }
 
     fn decode(
@@ -283,21 +284,32 @@ impl<'a> Page<'a> {
         entries: usize,
         column: &mut Column,
     ) -> Result<(), String> {
-        // Pushes `rows` values read by `$read` onto `$v`.
-        macro_rules! fill {
-            ($v:expr, $read:expr) => {
-                for _ in 0..rows {
-                    $v.push($read);
-                }
-            };
+        // Appends `rows` little-endian values of `$n` bytes, converted by `$from`, to `$v`:
+        // one bounds check for the whole run, then a loop the compiler vectorizes.
+        macro_rules! fixed {
+            ($v:expr, $n:literal, $from:expr) => {{
+                let bytes = self.take(rows.checked_mul($n).ok_or("page too large")?)?;
+                $v.reserve(rows);
+                // Invariant: `chunks_exact($n)` yields slices of exactly $n bytes.
+                $v.extend(
+                    bytes
+                        .chunks_exact($n)
+                        .map(|c| $from(c.try_into().expect("n bytes"))),
+                );
+            }};
         }
         match column {
-            Column::Utf8(v) => fill!(v, self.string()?),
+            Column::Utf8(v) => {
+                v.reserve(rows, self.data.len());
+                for _ in 0..rows {
+                    v.push(self.str()?);
+                }
+            }
             Column::NullableUtf8(v) => {
                 for def in self.levels(rows)? {
                     v.push(match def {
                         0 => None,
-                        1 => Some(self.string()?),
+                        1 => Some(self.str()?.to_string()),
                         d => return Err(format!("definition level {d} > 1")),
                     });
                 }
@@ -307,16 +319,20 @@ impl<'a> Page<'a> {
                 v.extend((0..rows).map(|i| bits[i / 8] >> (i % 8) & 1 == 1));
             }
             Column::UInt8(v) => {
-                for _ in 0..rows {
-                    let x = self.u32()?;
-                    v.push(u8::try_from(x).map_err(|_| format!("uint8 value {x} exceeds 255"))?);
+                // Stored as INT32: every value must fit 8 bits.
+                let bytes = self.take(rows.checked_mul(4).ok_or("page too large")?)?;
+                if let Some(c) = bytes.chunks_exact(4).find(|c| c[1..] != [0, 0, 0]) {
+                    // Invariant: `chunks_exact(4)` yields slices of exactly 4 bytes.
+                    let x = u32::from_le_bytes(c.try_into().expect("4 bytes"));
+                    return Err(format!("uint8 value {x} exceeds 255"));
                 }
+                v.extend(bytes.chunks_exact(4).map(|c| c[0]));
             }
-            Column::UInt32(v) => fill!(v, self.u32()?),
-            Column::Int32(v) => fill!(v, i32::from_le_bytes(self.array()?)),
-            Column::UInt64(v) => fill!(v, u64::from_le_bytes(self.array()?)),
-            Column::Float32(v) => fill!(v, f32::from_le_bytes(self.array()?)),
-            Column::Float64(v) => fill!(v, f64::from_le_bytes(self.array()?)),
+            Column::UInt32(v) => fixed!(v, 4, u32::from_le_bytes),
+            Column::Int32(v) => fixed!(v, 4, i32::from_le_bytes),
+            Column::UInt64(v) => fixed!(v, 8, u64::from_le_bytes),
+            Column::Float32(v) => fixed!(v, 4, f32::from_le_bytes),
+            Column::Float64(v) => fixed!(v, 8, f64::from_le_bytes),
             Column::ListFloat64(v) => self.lists(rows, entries, v)?,
         }
         if self.pos != self.data.len() {

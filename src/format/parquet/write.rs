@@ -67,6 +67,12 @@ pub(super) fn leaf(ty: ColumnType) -> Leaf {
 /// Encodes `table` in the canonical layout. Fails only when a page would exceed Parquet's i32
 /// sizes or the columns differ in length.
 pub(crate) fn encode(table: &Table) -> Result<Vec<u8>, String> {
+    encode_with_capacity(table, 0)
+}
+
+/// [`encode`] into a buffer first sized for `capacity` bytes (the reader's canonical check
+/// knows the size to expect).
+pub(super) fn encode_with_capacity(table: &Table, capacity: usize) -> Result<Vec<u8>, String> {
     let rows = table.rows();
     if let Some((name, c)) = table.columns.iter().find(|(_, c)| c.len() != rows) {
         return Err(format!(
@@ -74,7 +80,8 @@ pub(crate) fn encode(table: &Table) -> Result<Vec<u8>, String> {
             c.len()
         ));
     }
-    let mut out = b"PAR1".to_vec();
+    let mut out = Vec::with_capacity(capacity);
+    out.extend_from_slice(b"PAR1");
     let mut groups = Vec::new();
     for start in (0..rows).step_by(ROW_GROUP_ROWS) {
         let end = (start + ROW_GROUP_ROWS).min(rows);
@@ -147,10 +154,11 @@ fn write_chunk(
 
 /// The levels and PLAIN values of `rows` of a column: (number of level entries, bytes).
 fn page_data(column: &Column, rows: std::ops::Range<usize>) -> (usize, Vec<u8>) {
-    let mut out = Vec::new();
     let n = rows.len();
+    // Exact for fixed-width columns; strings and lists grow past it.
+    let mut out = Vec::with_capacity(n.saturating_mul(8));
     match column {
-        Column::Utf8(v) => v[rows].iter().for_each(|s| byte_array(&mut out, s)),
+        Column::Utf8(v) => rows.for_each(|i| byte_array(&mut out, &v[i])),
         Column::NullableUtf8(v) => {
             let v = &v[rows];
             let defs: Vec<u8> = v.iter().map(|s| u8::from(s.is_some())).collect();
