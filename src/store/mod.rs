@@ -18,6 +18,7 @@
 //! implement (`PutMode::Update`), and the loader needs a plain file to memory-map. Remote
 //! backends wrap `object_store` behind this same API and materialize objects into `cache/`.
 
+mod cache;
 mod fsutil;
 mod gc;
 mod reach;
@@ -28,6 +29,7 @@ use std::fs::{self, File};
 use std::io::{BufWriter, Read, Write};
 use std::path::{Path, PathBuf};
 
+pub use cache::{Cache, CacheUsage, CachedObject};
 pub use gc::GcReport;
 pub use refs::check_ref_name;
 pub use verify::{Problem, VerifyReport};
