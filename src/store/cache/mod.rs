@@ -134,8 +134,7 @@ impl Cache {
         let len = file.metadata().map_err(|e| Error::io(&path, e))?.len();
         let intact = len == size && (!verify || hash_file(&path)? == *id);
         if !intact {
-            drop(file);
-            remove_if_present(&path)?;
+            remove_if_same(&path, &file)?;
             return Ok(None);
         }
         // Best effort: the stamp only orders eviction (a cache shared between users may
@@ -304,7 +303,9 @@ impl Cache {
             Err(TryLockError::WouldBlock) => return Ok(false),
             Err(TryLockError::Error(e)) => return Err(Error::io(path, e)),
         }
-        remove_if_present(path)?;
+        if !remove_if_same(path, &file)? {
+            return Ok(false);
+        }
         // A fetcher waiting on this lock file then fetches again: a second download at worst,
         // never a torn entry (fetches publish by rename).
         remove_if_present(&self.dir.join("locks").join(format!("{}.lock", id.to_hex())))?;
@@ -334,6 +335,33 @@ impl Cache {
         }
         Ok(())
     }
+}
+
+/// Removes `path` if it still names the file `held` (not a fresh entry that replaced it since it
+/// was opened); true when removed.
+fn remove_if_same(path: &Path, held: &File) -> Result<bool> {
+    let current = match fs::metadata(path) {
+        Ok(m) => m,
+        Err(e) if is_not_found(&e) => return Ok(false),
+        Err(e) => return Err(Error::io(path, e)),
+    };
+    let held = held.metadata().map_err(|e| Error::io(path, e))?;
+    if !same_inode(&current, &held) {
+        return Ok(false);
+    }
+    remove_if_present(path)?;
+    Ok(true)
+}
+
+#[cfg(unix)]
+fn same_inode(a: &fs::Metadata, b: &fs::Metadata) -> bool {
+    use std::os::unix::fs::MetadataExt;
+    (a.dev(), a.ino()) == (b.dev(), b.ino())
+}
+
+#[cfg(not(unix))]
+fn same_inode(a: &fs::Metadata, b: &fs::Metadata) -> bool {
+    a.len() == b.len() && a.modified().ok() == b.modified().ok()
 }
 
 fn remove_if_present(path: &Path) -> Result<()> {

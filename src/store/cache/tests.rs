@@ -31,6 +31,19 @@ fn stamp(cache: &Cache, id: &ObjectId, secs: u64) {
         .unwrap();
 }
 
+/// An unbounded cache in a new temp dir holding object `n` of `len` bytes, unpinned: (dir,
+/// cache, id, bytes, entry path).
+fn one_entry(n: usize, len: usize) -> (tempfile::TempDir, Cache, ObjectId, Vec<u8>, PathBuf) {
+    let dir = tempfile::tempdir().unwrap();
+    let cache = Cache::open(dir.path(), None).unwrap();
+    let (id, bytes) = object(n, len);
+    let entry = cache
+        .get_or_fetch(&id, len as u64, false, writes(&bytes))
+        .unwrap();
+    let path = entry.path().to_path_buf();
+    (dir, cache, id, bytes, path)
+}
+
 fn tmp_is_empty(cache: &Cache) -> bool {
     fs::read_dir(cache.dir().join("tmp"))
         .unwrap()
@@ -96,14 +109,7 @@ fn wrong_short_or_long_sources_leave_nothing_behind() {
 
 #[test]
 fn damaged_entries_are_fetched_again() {
-    let dir = tempfile::tempdir().unwrap();
-    let cache = Cache::open(dir.path(), None).unwrap();
-    let (id, bytes) = object(3, 5000);
-    let path = cache
-        .get_or_fetch(&id, 5000, false, writes(&bytes))
-        .unwrap()
-        .path()
-        .to_path_buf();
+    let (_dir, cache, id, bytes, path) = one_entry(3, 5000);
     // Truncated: the size check on use catches it.
     fs::write(&path, &bytes[..10]).unwrap();
     let fetches = AtomicUsize::new(0);
@@ -251,4 +257,19 @@ fn temp_files_of_dead_processes_are_removed_on_open() {
     Cache::open(dir.path(), None).unwrap();
     assert!(!dead.exists());
     assert!(alive.exists(), "this process still runs");
+}
+
+#[test]
+fn a_damaged_entry_replaced_meanwhile_is_not_removed() {
+    let (_dir, cache, _id, bytes, path) = one_entry(40, 300);
+    // A reader holds the old file while another process publishes a fresh entry over it.
+    let old = File::open(&path).unwrap();
+    let fresh = cache.dir().join("tmp").join("fresh");
+    fs::write(&fresh, &bytes).unwrap();
+    fs::rename(&fresh, &path).unwrap();
+    assert!(!remove_if_same(&path, &old).unwrap());
+    assert_eq!(fs::read(&path).unwrap(), bytes, "the fresh entry stays");
+    let same = File::open(&path).unwrap();
+    assert!(remove_if_same(&path, &same).unwrap());
+    assert!(!path.exists());
 }
