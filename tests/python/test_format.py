@@ -61,7 +61,7 @@ def store(variant, tmp_path_factory) -> Path:
     """Every check runs on two stores: procedurally generated patches (fast, many shards), and a
     version the builder made from synthetic COLMAP workspaces (one subject fails on purpose)."""
     if not os.access(BIN, os.X_OK):
-        pytest.fail(f"porepatch binary not found at {BIN}: cargo build --release -p porepatch-cli")
+        pytest.fail(f"porepatch binary not found at {BIN}: cargo build -p porepatch-cli")
     base = tmp_path_factory.mktemp(variant)
     out = base / "demo.pp-store"
     if variant == "procedural":

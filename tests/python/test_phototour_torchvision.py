@@ -42,7 +42,7 @@ def object_path(store: Path, object_id: str) -> Path:
 @pytest.fixture(scope="module")
 def store(tmp_path_factory) -> Path:
     if not os.access(BIN, os.X_OK):
-        pytest.fail(f"porepatch binary not found at {BIN}: cargo build --release -p porepatch-cli")
+        pytest.fail(f"porepatch binary not found at {BIN}: cargo build -p porepatch-cli")
     base = tmp_path_factory.mktemp("demo")
     out = base / "store"
     run_cli("demo", "--out", out, "--workspace", base / "ws", "--ref", REF)
@@ -134,7 +134,7 @@ def test_stale_cache_is_refused(export, store, phototour):
     assert not [p.name for p in export.iterdir() if p.name.startswith(".")], "temp dirs left"
 
 
-def test_import_then_export_is_byte_identical(export, tmp_path):
+def test_import_then_export_is_byte_identical(export, phototour, tmp_path):
     src = export / "liberty"
     store2 = tmp_path / "store2"
     run_cli("import", "ubc", src, "--store", store2, "--ref", "liberty", "--name", "liberty")
@@ -146,7 +146,7 @@ def test_import_then_export_is_byte_identical(export, tmp_path):
         assert (src / name).read_bytes() == (again / name).read_bytes(), name
     # The imported version reads back in torchvision exactly as the original export does.
     a = torchvision.datasets.PhotoTour(str(again.parent), name="liberty", download=False)
-    b = torchvision.datasets.PhotoTour(str(export), name="liberty", download=False)
+    b = phototour  # the original export, already read (reading costs ~30 s)
     assert np.array_equal(a.data.numpy(), b.data.numpy())
     assert np.array_equal(a.labels.numpy(), b.labels.numpy())
     assert np.array_equal(a.matches.numpy(), b.matches.numpy())
