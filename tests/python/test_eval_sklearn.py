@@ -2,10 +2,10 @@
 
 Distances are written by numpy as CSV and as .npy (float32 and float64) and evaluated by the
 CLI only (`POREPATCH_BIN`, default `target/debug/porepatch`). AUC is compared with
-`roc_auc_score(y, -d)`, AP with `average_precision_score(y, -d)`, FPR at 95 % recall with a numpy implementation of the SPEC
-definition and with `roc_curve(y, -d)`, and `--compat hardnet` with a literal numpy port of
-DagnyT/hardnet's `ErrorRateAt95Recall` using a stable argsort. Degenerate inputs must exit 2
-with a message, never print NaN.
+`roc_auc_score(y, -d)`, AP with `average_precision_score(y, -d)`, FPR at 95 % recall with a
+numpy implementation of the SPEC definition and with `roc_curve(y, -d)`, and `--compat hardnet`
+with a literal numpy port of DagnyT/hardnet's `ErrorRateAt95Recall` using a stable argsort.
+Degenerate inputs must exit 2 with a message, never print NaN.
 """
 
 import json
