@@ -300,7 +300,8 @@ impl<'a> Page<'a> {
         }
         match column {
             Column::Utf8(v) => {
-                v.reserve(rows, self.data.len());
+                // Each value takes at least its 4-byte length: the page bounds the count.
+                v.reserve(rows.min(self.data.len() / 4), self.data.len());
                 for _ in 0..rows {
                     v.push(self.str()?);
                 }
