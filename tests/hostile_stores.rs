@@ -6,6 +6,7 @@ mod common;
 use common::{hand_made, temp_store, tree, write_ref};
 use porepatch::convert::ubc::{export_ubc, ExportOptions, IMPORT_BUILDER};
 use porepatch::format::{ObjectKind, TableKind};
+use porepatch::store::Problem;
 use porepatch::{Dataset, Encoding, Error, NoProgress, PairSource, RefExpect, Store};
 use serde_json::{json, Value};
 
@@ -333,12 +334,7 @@ fn verify_rejects_forged_stats_and_row_counts_naming_the_rule() {
             .is_ok());
         edit(&mut m);
         forge(&store, &m);
-        let report = porepatch::load::verify_store(&store, &NoProgress).unwrap();
-        assert!(
-            report.problems.iter().any(|p| p.problem.contains(needle)),
-            "{needle}: {:?}",
-            report.problems
-        );
+        assert_verify_reports(&store, needle, |p| p.problem.contains(needle));
     }
 }
 
@@ -359,13 +355,18 @@ fn verify_rejects_a_points_table_that_disagrees_with_the_shards() {
         &encode_points(&points).unwrap(),
     );
     forge(&store, &m);
-    let report = porepatch::load::verify_store(&store, &NoProgress).unwrap();
+    assert_verify_reports(&store, "n_views", |p| {
+        p.kind == "version" && p.problem.contains("n_views")
+    });
+}
+
+/// Runs `verify` over the store and asserts that one problem it reports satisfies `found`
+/// (`case` names the forged input in the failure message).
+fn assert_verify_reports(store: &Store, case: &str, found: impl Fn(&Problem) -> bool) {
+    let report = porepatch::load::verify_store(store, &NoProgress).unwrap();
     assert!(
-        report
-            .problems
-            .iter()
-            .any(|p| p.kind == "version" && p.problem.contains("n_views")),
-        "{:?}",
+        report.problems.iter().any(found),
+        "{case}: {:?}",
         report.problems
     );
 }
@@ -412,15 +413,7 @@ fn verify_and_open_refuse_non_canonical_manifests() {
             }
             other => panic!("{what}: {other:?}"),
         }
-        let report = porepatch::load::verify_store(&store, &NoProgress).unwrap();
-        assert!(
-            report
-                .problems
-                .iter()
-                .any(|p| p.problem.contains("not canonical JSON")),
-            "{what}: {:?}",
-            report.problems
-        );
+        assert_verify_reports(&store, what, |p| p.problem.contains("not canonical JSON"));
     }
 }
 
@@ -530,15 +523,9 @@ fn verify_checks_the_per_row_rules() {
         put_table(&store, &mut m, TableKind::Pairs, &pairs_bytes);
         m["tables"]["cameras"]["rows"] = Value::from(c.len());
         forge(&store, &m);
-        let report = porepatch::load::verify_store(&store, &NoProgress).unwrap();
-        assert!(
-            report
-                .problems
-                .iter()
-                .any(|p| p.problem.contains(words) && p.problem.contains("§5.4")),
-            "{words}: {:?}",
-            report.problems
-        );
+        assert_verify_reports(&store, words, |p| {
+            p.problem.contains(words) && p.problem.contains("§5.4")
+        });
     }
 }
 
@@ -548,13 +535,7 @@ fn verify_bounds_a_forged_zstd_shard_size_by_its_rows() {
     let mut m = good.clone();
     m["shards"][0]["raw_size"] = Value::from(1u64 << 40);
     forge(&store, &m);
-    let report = porepatch::load::verify_store(&store, &NoProgress).unwrap();
-    assert!(
-        report
-            .problems
-            .iter()
-            .any(|p| p.kind == "version" && p.problem.contains("declared raw_size")),
-        "{:?}",
-        report.problems
-    );
+    assert_verify_reports(&store, "forged shard raw_size", |p| {
+        p.kind == "version" && p.problem.contains("declared raw_size")
+    });
 }

@@ -22,3 +22,14 @@ pub(crate) fn first_difference(a: &[u8], b: &[u8]) -> usize {
         .position(|(x, y)| x != y)
         .unwrap_or(a.len().min(b.len()))
 }
+
+/// True when `name` is 1 to `max_len` characters of `A-Z a-z 0-9 . _ -` and does not start with
+/// any of `bad_first`: the names (subject ids, refs) that are always safe as one file name.
+pub(crate) fn is_safe_name(name: &str, max_len: usize, bad_first: &[char]) -> bool {
+    !name.is_empty()
+        && name.len() <= max_len
+        && !name.starts_with(bad_first)
+        && name
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || matches!(c, '.' | '_' | '-'))
+}

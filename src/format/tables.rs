@@ -52,13 +52,7 @@ impl Split {
 /// Checks a subject id (SPEC.md §4.1): 1-64 characters of `A-Z a-z 0-9 . _ -`, not starting
 /// with `.`, so an id is always safe as a file name.
 pub fn check_subject_id(id: &str) -> Result<()> {
-    let ok = !id.is_empty()
-        && id.len() <= 64
-        && !id.starts_with('.')
-        && id
-            .chars()
-            .all(|c| c.is_ascii_alphanumeric() || matches!(c, '.' | '_' | '-'));
-    if ok {
+    if super::is_safe_name(id, 64, &['.']) {
         Ok(())
     } else {
         Err(Error::InvalidName {
@@ -367,7 +361,7 @@ macro_rules! getters {
         impl TableData {
             $(
                 #[doc = concat!("A `", stringify!($ty), "` column.")]
-                pub fn $name(&self, name: &str) -> Result<&[$out]> {
+                pub fn $name(&self, name: &str) -> Result<&$out> {
                     match self.column(name, ColumnType::$ty)? {
                         Column::$ty(v) => Ok(v),
                         _ => unreachable!("column() checked the type"),
@@ -379,26 +373,19 @@ macro_rules! getters {
 }
 
 getters! {
-    nullable_utf8s: NullableUtf8 => Option<String>;
-    bools: Bool => bool;
-    u8s: UInt8 => u8;
-    u32s: UInt32 => u32;
-    i32s: Int32 => i32;
-    u64s: UInt64 => u64;
-    f32s: Float32 => f32;
-    f64s: Float64 => f64;
-    f64_lists: ListFloat64 => Vec<f64>;
+    utf8s: Utf8 => Strings;
+    nullable_utf8s: NullableUtf8 => [Option<String>];
+    bools: Bool => [bool];
+    u8s: UInt8 => [u8];
+    u32s: UInt32 => [u32];
+    i32s: Int32 => [i32];
+    u64s: UInt64 => [u64];
+    f32s: Float32 => [f32];
+    f64s: Float64 => [f64];
+    f64_lists: ListFloat64 => [Vec<f64>];
 }
 
 impl TableData {
-    /// A `Utf8` (non-null) column.
-    pub fn utf8s(&self, name: &str) -> Result<&Strings> {
-        match self.column(name, ColumnType::Utf8)? {
-            Column::Utf8(v) => Ok(v),
-            _ => unreachable!("column() checked the type"),
-        }
-    }
-
     /// Decodes `table:subjects`.
     pub fn subjects(&self) -> Result<Vec<SubjectRow>> {
         let ids = self.utf8s("id")?;

@@ -84,6 +84,14 @@ pub fn lock_file(path: &Path) -> Result<File> {
         .map_err(|e| Error::io(path, e))
 }
 
+/// True when process `pid` is known not to run: Linux's `/proc` is there and has no entry for
+/// it. Where liveness cannot be told, false, so a live writer's files are never taken for a dead
+/// one's leftovers.
+pub fn process_is_gone(pid: u32) -> bool {
+    let proc = Path::new("/proc");
+    proc.join("self").exists() && !proc.join(pid.to_string()).exists()
+}
+
 /// True when an I/O error means "does not exist".
 pub fn is_not_found(e: &io::Error) -> bool {
     e.kind() == io::ErrorKind::NotFound

@@ -38,7 +38,7 @@ use crate::error::{Error, Result};
 use crate::format::manifest::Manifest;
 use crate::format::manifest::ObjectRef;
 use crate::format::{ObjectId, ObjectKind, VersionId};
-pub(crate) use fsutil::{create_new as create_file, is_not_found, temp_path};
+pub(crate) use fsutil::{create_new as create_file, is_not_found, process_is_gone, temp_path};
 
 /// The path an object writer names in an I/O error on the stream [`Store::put_with`] hands it;
 /// `put_with` reports such errors on the temp file being written.

@@ -12,13 +12,7 @@ const REF_BYTES: usize = 65;
 
 /// Checks a ref name: 1–128 characters of `A–Z a–z 0–9 . _ -`, not starting with `.` or `-`.
 pub fn check_ref_name(name: &str) -> Result<()> {
-    let ok_char = |c: char| c.is_ascii_alphanumeric() || matches!(c, '.' | '_' | '-');
-    let ok = !name.is_empty()
-        && name.len() <= 128
-        && name.chars().all(ok_char)
-        && !name.starts_with('.')
-        && !name.starts_with('-');
-    if ok {
+    if crate::format::is_safe_name(name, 128, &['.', '-']) {
         Ok(())
     } else {
         Err(Error::InvalidName {

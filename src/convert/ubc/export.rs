@@ -18,6 +18,7 @@ use crate::error::{Error, Result};
 use crate::format::{PairRow, PATCH_BYTES};
 use crate::load::Dataset;
 use crate::progress::Progress;
+use crate::store::process_is_gone;
 use crate::writer::pairs::{random_pairs, PairUniverse};
 
 /// The largest m50 file export writes (its patch ids are u32 like the format's).
@@ -219,10 +220,6 @@ pub fn export_ubc(
 /// (a killed export's leftovers). Where liveness cannot be told (no `/proc`), nothing is removed:
 /// a live export's directory is never touched.
 fn remove_dead_leftovers(parent: &Path, base: &str) -> Result<()> {
-    let proc = Path::new("/proc");
-    if !proc.join("self").exists() {
-        return Ok(());
-    }
     let entries = fs::read_dir(parent).map_err(|e| Error::io(parent, e))?;
     for entry in entries {
         let entry = entry.map_err(|e| Error::io(parent, e))?;
@@ -236,7 +233,7 @@ fn remove_dead_leftovers(parent: &Path, base: &str) -> Result<()> {
                 .ok()
         });
         if let Some(pid) = pid {
-            if pid != std::process::id() && !proc.join(pid.to_string()).exists() {
+            if process_is_gone(pid) {
                 let path = entry.path();
                 fs::remove_dir_all(&path).map_err(|e| Error::io(&path, e))?;
             }

@@ -155,8 +155,13 @@ fn write_chunk(
 /// The levels and PLAIN values of `rows` of a column: (number of level entries, bytes).
 fn page_data(column: &Column, rows: std::ops::Range<usize>) -> (usize, Vec<u8>) {
     let n = rows.len();
-    // Exact for fixed-width columns; strings and lists grow past it.
-    let mut out = Vec::with_capacity(n.saturating_mul(8));
+    // Exact for fixed-width columns; an estimate (4 bytes a row) for strings and lists.
+    let capacity = match column.column_type() {
+        ColumnType::Bool => n.div_ceil(8),
+        ColumnType::UInt64 | ColumnType::Float64 => n.saturating_mul(8),
+        _ => n.saturating_mul(4),
+    };
+    let mut out = Vec::with_capacity(capacity);
     match column {
         Column::Utf8(v) => rows.for_each(|i| byte_array(&mut out, &v[i])),
         Column::NullableUtf8(v) => {

@@ -26,7 +26,9 @@ use std::io::{self, BufWriter, Write};
 use std::path::{Path, PathBuf};
 use std::time::SystemTime;
 
-use super::fsutil::{self, create_new, is_not_found, lock_file, temp_path, HashingWriter};
+use super::fsutil::{
+    self, create_new, is_not_found, lock_file, process_is_gone, temp_path, HashingWriter,
+};
 use super::reach::{hash_file, list_fanout};
 use crate::error::{Error, Result};
 use crate::format::ObjectId;
@@ -312,7 +314,7 @@ impl Cache {
         Ok(true)
     }
 
-    /// Removes `tmp/<pid>-…` files whose process is gone (Linux: no `/proc/<pid>`).
+    /// Removes `tmp/<pid>-…` files whose process is gone.
     fn remove_dead_temps(&self) -> Result<()> {
         let tmp = self.dir.join("tmp");
         let listing = fs::read_dir(&tmp).map_err(|e| Error::io(&tmp, e))?;
@@ -327,9 +329,7 @@ impl Cache {
             else {
                 continue;
             };
-            if !Path::new("/proc").join(pid.to_string()).exists()
-                && Path::new("/proc/self").exists()
-            {
+            if process_is_gone(pid) {
                 remove_if_present(&item.path())?;
             }
         }
