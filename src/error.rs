@@ -201,6 +201,31 @@ pub enum Error {
         /// Why.
         reason: String,
     },
+    /// A request to a remote store failed (after the backend's retries): network, credentials,
+    /// server errors, or a response that broke the protocol.
+    #[error("remote store {store}: {op} {key}: {source}")]
+    Remote {
+        /// The store's URL.
+        store: String,
+        /// The operation (`get`, `put`, `head`, `list`, …).
+        op: &'static str,
+        /// The key relative to the store (empty for the connection itself).
+        key: String,
+        /// The backend's error.
+        #[source]
+        source: BoxError,
+    },
+    /// An operation that writes to a store that cannot be written (plain HTTP), or that needs a
+    /// capability the backend lacks (conditional writes for refs).
+    #[error("store {store} cannot {op}: {reason}")]
+    Unsupported {
+        /// The store's location.
+        store: String,
+        /// What was asked (`set refs`, `write objects`, `gc`).
+        op: &'static str,
+        /// Why not.
+        reason: String,
+    },
     /// Another process holds the store lock needed for this operation.
     #[error("store {path} is busy: {reason}")]
     StoreBusy {

@@ -68,7 +68,7 @@ pub use error::{Error, Result};
 pub use format::{Manifest, ObjectId, VersionId};
 pub use load::{Dataset, Normalize, OpenOptions, Residency, View};
 pub use progress::{NoProgress, Progress};
-pub use store::{Encoding, RefExpect, Store};
+pub use store::{Encoding, RefExpect, Store, StoreOptions};
 pub use writer::{CommitOptions, PairSource, SubjectInput, VersionWriter};
 
 /// The README's Rust examples, compiled as doctests so they stay true.

@@ -485,12 +485,30 @@ fn bad_store_locations() {
             other => panic!("{path:?}: {other:?}"),
         }
     }
-    for url in ["s3://bucket/x", "gs://b/x", "https://example.invalid/store"] {
+    // An unknown scheme is refused, never taken for a directory name.
+    for url in ["ftp://host/x", "s4://bucket/x", "s3://bucket/x?versionId=1"] {
         assert!(
-            matches!(Store::open(url), Err(Error::InvalidStore { .. })),
+            matches!(Store::open(url), Err(Error::InvalidInput { .. })),
             "{url}"
         );
     }
+    // A server that is not there: an environment error naming the store, after no retries.
+    let options = porepatch::StoreOptions::default()
+        .cache_dir(dir.path().join("cache"))
+        .setting("allow_http", "true")
+        .setting("retries", "0");
+    match Store::open_with("http://127.0.0.1:1/store", &options) {
+        Err(e @ Error::Remote { .. }) => assert!(e.to_string().contains("127.0.0.1:1"), "{e}"),
+        other => panic!("{other:?}"),
+    }
+    // A typo in a backend setting is an error, not silently ignored.
+    let typo = porepatch::StoreOptions::default()
+        .cache_dir(dir.path().join("cache"))
+        .setting("endpiont", "http://127.0.0.1:1");
+    assert!(matches!(
+        Store::open_with("s3://bucket/x", &typo),
+        Err(Error::InvalidInput { .. })
+    ));
     // A broken config file.
     std::fs::write(
         dir.path().join("porepatch-store.json"),

@@ -1,5 +1,7 @@
 #!/usr/bin/env python3
-"""Patches/s and mmap/ram ratios from the criterion results of `cargo bench --bench loader`.
+"""Patches/s and mmap/ram ratios from the criterion results of `cargo bench --bench loader`
+(and of `--bench remote`: push/pull raw bytes/s against a plain object_store copy, and
+first-epoch patches/s through a cold cache against the warm local store).
 
 Reads target/criterion/<group>/<mmap|ram>/new/{estimates,benchmark}.json and prints, per
 group: mmap patches/s, ram patches/s and mmap/ram; for the `open` group, labels/s of
@@ -18,10 +20,17 @@ import json
 import os
 import sys
 
-GROUPS = ["single", "gather_u8", "gather_f32_32", "sequential", "open"]
+GROUPS = ["single", "gather_u8", "gather_f32_32", "sequential", "open", "push", "pull",
+          "first_epoch"]
 FUNCTIONS = ("mmap", "ram")
 # Groups whose two functions are named otherwise: (measured, baseline).
-PAIRS = {"open": ("open", "read")}
+PAIRS = {
+    "open": ("open", "read"),
+    # `cargo bench --bench remote`: raw bytes/s (push, pull) and patches/s (first_epoch).
+    "push": ("porepatch", "object_store"),
+    "pull": ("porepatch", "object_store"),
+    "first_epoch": ("remote", "local"),
+}
 # The issue's target applies to the batch gathers.
 TARGETED = {"gather_u8", "gather_f32_32"}
 
@@ -52,7 +61,7 @@ def per_second(bench_dir, stat):
         chosen = "slope" if estimates.get("slope") else "mean"
     ns = estimates[chosen]["point_estimate"]
     throughput = bench.get("throughput") or {}
-    elements = throughput.get("Elements")
+    elements = throughput.get("Elements") or throughput.get("Bytes")
     if elements is None:
         # Bytes or absent: fall back to one element per iteration.
         elements = 1

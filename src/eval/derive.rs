@@ -63,7 +63,7 @@ pub fn derive_with_hard_pairs(
         return Err(Error::ObjectMissing {
             id: base.id().to_hex(),
             kind: ObjectKind::Manifest.to_string(),
-            store: store.root().to_path_buf(),
+            store: store.origin(),
         });
     }
     let bytes = encode_pairs(TableKind::PairsHard, pairs)?;

@@ -141,6 +141,16 @@ impl Dataset {
     pub fn open_with(store: &Store, name_or_id: &str, options: OpenOptions) -> Result<Self> {
         let id = store.resolve(name_or_id)?;
         let manifest = store.manifest(&id)?;
+        if let (Some(cache), Some(largest)) = (
+            store.cache(),
+            manifest.shards.iter().max_by_key(|s| s.raw_size),
+        ) {
+            // A cache that cannot hold one shard could never serve this version.
+            cache.check_fits(
+                largest.raw_size,
+                &format!("the largest shard of {id} ({})", largest.id),
+            )?;
+        }
         let subjects = required_table(store, &manifest, TableKind::Subjects)?.subjects()?;
         let points = required_table(store, &manifest, TableKind::Points)?;
         let labels = points.u32s("label")?;
@@ -292,12 +302,14 @@ impl Dataset {
         };
         let (buffer, path) = match self.options.residency {
             Residency::Mmap => {
-                let path = self.store.raw_file(&obj, self.options.verify_shards)?;
-                (map_file(&path, r.raw_size, &r.id)?, path)
+                let file = self.store.raw_file(&obj, self.options.verify_shards)?;
+                let path = file.path().to_path_buf();
+                (map_file(file, r.raw_size, &r.id)?, path)
             }
             Residency::Memory => {
                 // Hash the bytes served, not the file: it may change after it is read.
-                let path = self.store.raw_file(&obj, false)?;
+                let file = self.store.raw_file(&obj, false)?;
+                let path = file.path().to_path_buf();
                 let buffer = read_file(&path, r.raw_size, &r.id)?;
                 if self.options.verify_shards {
                     let actual = crate::format::ObjectId::of(&buffer);
@@ -490,7 +502,21 @@ impl Dataset {
 }
 
 /// Memory-maps a shard file of `raw_size` bytes.
-fn map_file(path: &std::path::Path, raw_size: u64, id: &VersionId) -> Result<Bytes> {
+/// A mapped object file and what keeps it valid: for a cache entry, the pin that stops
+/// eviction, held for as long as any `Bytes` slice of the mapping lives.
+struct MappedObject {
+    map: memmap2::Mmap,
+    _object: crate::store::LocalObject,
+}
+
+impl AsRef<[u8]> for MappedObject {
+    fn as_ref(&self) -> &[u8] {
+        &self.map
+    }
+}
+
+fn map_file(object: crate::store::LocalObject, raw_size: u64, id: &VersionId) -> Result<Bytes> {
+    let path = object.path();
     let file = File::open(path).map_err(|e| Error::io(path, e))?;
     // SAFETY: objects are immutable once published (written to a temp file, then renamed),
     // and this crate never writes to an object path again except to replace a damaged file by
@@ -506,7 +532,10 @@ fn map_file(path: &std::path::Path, raw_size: u64, id: &VersionId) -> Result<Byt
             actual: mmap.len() as u64,
         });
     }
-    Ok(Bytes::from_owner(mmap))
+    Ok(Bytes::from_owner(MappedObject {
+        map: mmap,
+        _object: object,
+    }))
 }
 
 /// Reads a shard file of `raw_size` bytes into memory.

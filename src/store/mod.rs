@@ -16,22 +16,34 @@
 //! The local backend is written on `std::fs` rather than `object_store`'s `LocalFileSystem`
 //! because refs need a conditional update (compare-and-swap), which that backend does not
 //! implement (`PutMode::Update`), and the loader needs a plain file to memory-map. Remote
-//! backends wrap `object_store` behind this same API and materialize objects into `cache/`.
+//! stores (`s3://`, `gs://`, `az://`, `http(s)://`, `memory://`; SPEC.md §2.8) keep the same
+//! layout under a URL prefix behind this same API: objects are read through a verified local
+//! [`Cache`], refs are swapped with the backend's conditional writes, and [`transfer`] copies
+//! versions between any two stores.
 
 mod cache;
 mod fsutil;
 mod gc;
+mod location;
 mod reach;
 mod refs;
+mod remote;
+mod remote_maint;
+mod remote_ops;
+pub mod transfer;
 mod verify;
 
 use std::fs::{self, File};
 use std::io::{BufWriter, Read, Write};
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 pub use cache::{Cache, CacheUsage, CachedObject};
-pub use gc::GcReport;
+pub use gc::{GcOptions, GcReport};
+pub use location::{parse_bytes, Location, StoreOptions};
 pub use refs::check_ref_name;
+pub use remote_maint::DEFAULT_GC_GRACE;
+use remote_ops::RemoteParts;
 pub use verify::{Problem, VerifyReport};
 
 use crate::error::{Error, Result};
@@ -101,18 +113,84 @@ pub enum RefExpect {
     Is(VersionId),
 }
 
-/// A PorePatch store on the local file system.
+/// Parses and checks the bytes of `porepatch-store.json` (SPEC.md §2.2); `origin` names the file
+/// in errors.
+fn parse_config(bytes: &[u8], origin: &Path) -> Result<Encoding> {
+    let bad = |reason: String| Error::InvalidStore {
+        path: origin.parent().unwrap_or(origin).to_path_buf(),
+        reason,
+    };
+    let value: serde_json::Value =
+        serde_json::from_slice(bytes).map_err(|e| bad(format!("{CONFIG_FILE}: {e}")))?;
+    let format = value.get("format").and_then(|v| v.as_str()).unwrap_or("");
+    if format != STORE_FORMAT {
+        return Err(bad(format!(
+            "{CONFIG_FILE}: format {format:?}, this reader supports {STORE_FORMAT:?}"
+        )));
+    }
+    let enc_text = value.get("encoding").and_then(|v| v.as_str()).unwrap_or("");
+    let encoding = Encoding::parse(enc_text).ok_or_else(|| {
+        bad(format!(
+            "{CONFIG_FILE}: encoding {enc_text:?} is not raw|zstd"
+        ))
+    })?;
+    let expected = config_bytes(encoding);
+    if bytes != expected.as_bytes() {
+        return Err(bad(format!(
+            "{CONFIG_FILE} must be exactly {expected:?} (SPEC.md §2.2: no other members, no whitespace, one newline)"
+        )));
+    }
+    Ok(encoding)
+}
+
+/// A PorePatch store: a local directory, or a remote object store read through a local cache.
 #[derive(Debug, Clone)]
 pub struct Store {
+    /// The store directory; for a remote store, its local work directory (temp files of
+    /// uploads, the build cache, the writers' lock) under the cache directory.
     root: PathBuf,
     encoding: Encoding,
+    remote: Option<Arc<RemoteParts>>,
+}
+
+/// A local file holding an object's raw bytes, for memory mapping: the object file of a local
+/// raw store, or a cache entry, pinned against eviction for as long as this value lives.
+#[derive(Debug)]
+pub struct LocalObject {
+    path: PathBuf,
+    pin: Option<CachedObject>,
+}
+
+impl LocalObject {
+    /// The file's path.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// True when the file is a cache entry this value pins (a remote store's object).
+    pub fn is_pinned(&self) -> bool {
+        self.pin.is_some()
+    }
 }
 
 impl Store {
     /// Creates a store at `path` (the directory may exist but must not hold another store with a
-    /// different encoding). Re-creating an existing store with the same encoding opens it.
+    /// different encoding). Re-creating an existing store with the same encoding opens it. A
+    /// remote URL is created with the default [`StoreOptions`].
     pub fn create(path: impl AsRef<Path>, encoding: Encoding) -> Result<Store> {
-        let root = path.as_ref().to_path_buf();
+        Store::create_with(path, encoding, &StoreOptions::default())
+    }
+
+    /// [`Store::create`] with options (for remote stores: backend settings and the cache).
+    pub fn create_with(
+        path: impl AsRef<Path>,
+        encoding: Encoding,
+        options: &StoreOptions,
+    ) -> Result<Store> {
+        let root = match Location::from_path(path.as_ref())? {
+            Location::Remote(url) => return Store::open_remote(&url, options, Some(encoding)),
+            Location::Local(root) => root,
+        };
         if root.join(CONFIG_FILE).exists() {
             let store = Store::open(&root)?;
             if store.encoding != encoding {
@@ -137,24 +215,25 @@ impl Store {
             &root.join(CONFIG_FILE),
             config.as_bytes(),
         )?;
-        Ok(Store { root, encoding })
+        Ok(Store {
+            root,
+            encoding,
+            remote: None,
+        })
     }
 
-    /// Opens an existing store: a directory path or a `file://` URL. Remote URLs (`s3://`,
-    /// `gs://`, `az://`, `http(s)://`) are refused with a clear error until the remote backend
-    /// lands.
+    /// Opens an existing store: a directory path, a `file://` URL, or a remote URL (`s3://`,
+    /// `gs://`, `az://`, `http(s)://`, `memory://`) with the default [`StoreOptions`] (backend
+    /// settings from the environment, cache under `$XDG_CACHE_HOME/porepatch`).
     pub fn open(path_or_url: impl AsRef<Path>) -> Result<Store> {
-        let given = path_or_url.as_ref();
-        let text = given.to_string_lossy();
-        let root = if let Some(rest) = text.strip_prefix("file://") {
-            PathBuf::from(rest)
-        } else if let Some((scheme, _)) = text.split_once("://") {
-            return Err(Error::InvalidStore {
-                path: given.to_path_buf(),
-                reason: format!("{scheme}:// stores are not supported by this build; use a local path or file:// URL"),
-            });
-        } else {
-            given.to_path_buf()
+        Store::open_with(path_or_url, &StoreOptions::default())
+    }
+
+    /// [`Store::open`] with options.
+    pub fn open_with(path_or_url: impl AsRef<Path>, options: &StoreOptions) -> Result<Store> {
+        let root = match Location::from_path(path_or_url.as_ref())? {
+            Location::Remote(url) => return Store::open_remote(&url, options, None),
+            Location::Local(root) => root,
         };
         let config_path = root.join(CONFIG_FILE);
         let bytes = fsutil::read_at_most(&config_path, MAX_CONFIG_BYTES).map_err(|e| {
@@ -167,35 +246,12 @@ impl Store {
                 Error::io(&config_path, e)
             }
         })?;
-        let value: serde_json::Value =
-            serde_json::from_slice(&bytes).map_err(|e| Error::InvalidStore {
-                path: root.clone(),
-                reason: format!("{CONFIG_FILE}: {e}"),
-            })?;
-        let format = value.get("format").and_then(|v| v.as_str()).unwrap_or("");
-        if format != STORE_FORMAT {
-            return Err(Error::InvalidStore {
-                path: root,
-                reason: format!(
-                    "{CONFIG_FILE}: format {format:?}, this reader supports {STORE_FORMAT:?}"
-                ),
-            });
-        }
-        let enc_text = value.get("encoding").and_then(|v| v.as_str()).unwrap_or("");
-        let encoding = Encoding::parse(enc_text).ok_or_else(|| Error::InvalidStore {
-            path: root.clone(),
-            reason: format!("{CONFIG_FILE}: encoding {enc_text:?} is not raw|zstd"),
-        })?;
-        let expected = config_bytes(encoding);
-        if bytes != expected.as_bytes() {
-            return Err(Error::InvalidStore {
-                path: root,
-                reason: format!(
-                    "{CONFIG_FILE} must be exactly {expected:?} (SPEC.md §2.2: no other members, no whitespace, one newline)"
-                ),
-            });
-        }
-        Ok(Store { root, encoding })
+        let encoding = parse_config(&bytes, &config_path)?;
+        Ok(Store {
+            root,
+            encoding,
+            remote: None,
+        })
     }
 
     /// Opens the store at `path`, creating a raw store there if none exists.
@@ -207,9 +263,40 @@ impl Store {
         }
     }
 
-    /// The store's root directory.
+    /// The store's directory; for a remote store, its local work directory (under the cache
+    /// directory).
     pub fn root(&self) -> &Path {
         &self.root
+    }
+
+    /// Where the store is, as a user would type it: its directory or its URL.
+    pub fn location(&self) -> String {
+        match self.remote_parts() {
+            Some(r) => r.remote.location().to_string(),
+            None => self.root.display().to_string(),
+        }
+    }
+
+    /// Requests this handle (and its clones) made to a remote store so far: a multipart upload
+    /// counts once. `None` for a local store.
+    pub fn remote_requests(&self) -> Option<u64> {
+        self.remote_parts()
+            .map(|r| r.remote.requests.load(std::sync::atomic::Ordering::Relaxed))
+    }
+
+    /// True for a remote store.
+    pub fn is_remote(&self) -> bool {
+        self.remote.is_some()
+    }
+
+    /// The object cache a remote store reads through (`None` for a local store).
+    pub fn cache(&self) -> Option<&Cache> {
+        self.remote_parts().map(|r| &r.cache)
+    }
+
+    /// The store as named in errors (its directory or URL).
+    pub(crate) fn origin(&self) -> PathBuf {
+        PathBuf::from(self.location())
     }
 
     /// How objects are kept.
@@ -232,9 +319,18 @@ impl Store {
         self.root.join("cache").join(&hex[..2]).join(&hex[2..])
     }
 
-    /// True if the store holds object `id`.
+    /// True if the store holds object `id`. A remote store that cannot be reached answers
+    /// false; [`Store::has`] returns the error instead.
     pub fn contains(&self, id: &ObjectId) -> bool {
-        self.object_path(id).is_file()
+        self.has(id).unwrap_or(false)
+    }
+
+    /// True if the store holds object `id` (a `HEAD` request on a remote store).
+    pub fn has(&self, id: &ObjectId) -> Result<bool> {
+        match self.remote_parts() {
+            Some(r) => self.remote_contains(r, id),
+            None => Ok(self.object_path(id).is_file()),
+        }
     }
 
     /// Takes the store lock shared, waiting while `gc` runs. Everything that writes into `tmp/`
@@ -277,6 +373,26 @@ impl Store {
         kind: ObjectKind,
         write: &mut dyn FnMut(&mut dyn Write) -> Result<()>,
     ) -> Result<ObjectRef> {
+        self.put_inner(kind, None, write)
+    }
+
+    /// [`Store::put_with`] for bytes that must hash to `expected` (a copy from another store):
+    /// bytes that do not are refused before anything is published.
+    pub fn put_expecting(
+        &self,
+        kind: ObjectKind,
+        expected: &ObjectId,
+        write: &mut dyn FnMut(&mut dyn Write) -> Result<()>,
+    ) -> Result<ObjectRef> {
+        self.put_inner(kind, Some(expected), write)
+    }
+
+    fn put_inner(
+        &self,
+        kind: ObjectKind,
+        expected: Option<&ObjectId>,
+        write: &mut dyn FnMut(&mut dyn Write) -> Result<()>,
+    ) -> Result<ObjectRef> {
         let _lock = self.lock_shared()?;
         let temp = temp_path(&self.tmp_dir(), "obj");
         let result = self.write_temp_object(&temp, write).map_err(|e| match e {
@@ -293,6 +409,20 @@ impl Store {
             }
         };
         let id = ObjectId::from_hash(hash);
+        if let Some(want) = expected.filter(|&want| *want != id) {
+            let _ = fs::remove_file(&temp);
+            return Err(Error::HashMismatch {
+                id: want.to_hex(),
+                kind: kind.to_string(),
+                actual: id.to_hex(),
+            });
+        }
+        if let Some(r) = self.remote_parts() {
+            let sent = self.remote_publish(r, &temp, &id);
+            let _ = fs::remove_file(&temp);
+            sent?;
+            return Ok(ObjectRef { id, kind, raw_size });
+        }
         let target = self.object_path(&id);
         let already = match (self.encoding, fs::metadata(&target)) {
             // A raw object of the wrong size is damaged: replace it with the good bytes.
@@ -352,7 +482,7 @@ impl Store {
                 Error::ObjectMissing {
                     id: id.to_hex(),
                     kind: kind.to_string(),
-                    store: self.root.clone(),
+                    store: self.origin(),
                 }
             } else {
                 Error::io(&path, e)
@@ -431,6 +561,52 @@ impl Store {
         Ok(copied)
     }
 
+    /// Streams object `id`'s raw bytes (`raw_size` of them) into `out`, checking the size and,
+    /// for a local store, the hash on the way (a remote object's hash is checked by whoever
+    /// consumes the stream: the cache, or the destination of a transfer).
+    pub fn copy_raw(
+        &self,
+        id: &ObjectId,
+        kind: ObjectKind,
+        raw_size: u64,
+        out: &mut dyn Write,
+    ) -> Result<()> {
+        match self.remote_parts() {
+            Some(r) => self.fetch_raw(r, id, kind.as_str(), raw_size, out),
+            None => self
+                .copy_verified(id, kind.as_str(), Some(raw_size), raw_size, out)
+                .map(|_| ()),
+        }
+    }
+
+    /// Checks what the store now holds for object `id`: a local store re-reads and re-hashes
+    /// it; a remote store checked the uploaded size when the object was written.
+    pub fn check_stored(&self, id: &ObjectId, kind: ObjectKind, raw_size: u64) -> Result<()> {
+        if self.is_remote() {
+            return Ok(());
+        }
+        match self.encoding {
+            Encoding::Raw => self
+                .check_raw_file(
+                    &self.object_path(id),
+                    id,
+                    kind.as_str(),
+                    Some(raw_size),
+                    true,
+                )
+                .map(|_| ()),
+            Encoding::Zstd => self
+                .copy_verified(
+                    id,
+                    kind.as_str(),
+                    Some(raw_size),
+                    raw_size,
+                    &mut std::io::sink(),
+                )
+                .map(|_| ()),
+        }
+    }
+
     /// Reads an object's raw bytes, hash-verified. `expected_size` is the manifest's raw size
     /// (also the decompression bound); without it the bound is `limit`. A declared size above
     /// `limit`, or one the object file contradicts (raw store), is refused before anything is
@@ -448,6 +624,16 @@ impl Store {
                 value: declared,
                 limit,
             });
+        }
+        if let Some(r) = self.remote_parts() {
+            // Small objects are hashed on every read: cheap next to decoding them.
+            return match expected_size {
+                Some(size) => {
+                    let entry = self.remote_cached(r, id, kind.as_str(), size, true)?;
+                    remote_ops::read_entry(&entry)
+                }
+                None => self.remote_get_unsized(r, id, kind, limit),
+            };
         }
         let bound = expected_size.unwrap_or(limit);
         let first = match self.encoding {
@@ -477,10 +663,25 @@ impl Store {
     /// Raw store: the object file itself, size-checked; with `verify`, also hash-checked.
     /// Zstd store: a copy materialized into `cache/` (hash-verified when made, re-hashed on every
     /// call, and rebuilt from the object when damaged).
-    pub fn raw_file(&self, obj: &ObjectRef, verify: bool) -> Result<PathBuf> {
+    /// Remote store: an entry of the [`Cache`], fetched and hash-verified on a miss, size-checked
+    /// (with `verify`, hash-checked) on a hit, and pinned against eviction while the returned
+    /// value lives.
+    pub fn raw_file(&self, obj: &ObjectRef, verify: bool) -> Result<LocalObject> {
+        if let Some(r) = self.remote_parts() {
+            let entry = self.remote_cached(r, &obj.id, obj.kind.as_str(), obj.raw_size, verify)?;
+            return Ok(LocalObject {
+                path: entry.path().to_path_buf(),
+                pin: Some(entry),
+            });
+        }
         let path = match self.encoding {
             Encoding::Raw => self.object_path(&obj.id),
-            Encoding::Zstd => return self.cached_copy(obj),
+            Encoding::Zstd => {
+                return Ok(LocalObject {
+                    path: self.cached_copy(obj)?,
+                    pin: None,
+                })
+            }
         };
         self.check_raw_file(
             &path,
@@ -489,7 +690,7 @@ impl Store {
             Some(obj.raw_size),
             verify,
         )?;
-        Ok(path)
+        Ok(LocalObject { path, pin: None })
     }
 
     /// The `cache/` copy of a zstd store's object: a cache entry is derived data that anything

@@ -71,7 +71,7 @@ impl Store {
                     Error::ObjectMissing {
                         id: id.to_hex(),
                         kind: kind.to_string(),
-                        store: self.root.clone(),
+                        store: self.origin(),
                     }
                 } else {
                     Error::io(path, e)
@@ -122,6 +122,29 @@ impl Store {
         Ok(())
     }
 
+    /// The names of every entry under `refs/` (valid or not; not the lock file).
+    pub(super) fn ref_names(&self) -> Result<Vec<String>> {
+        let mut names = Vec::new();
+        if let Some(r) = self.remote_parts() {
+            for meta in r.remote.list("refs")? {
+                if let Some(name) = meta.key.strip_prefix("refs/") {
+                    names.push(name.to_string());
+                }
+            }
+            return Ok(names);
+        }
+        let dir = self.root.join("refs");
+        for entry in fs::read_dir(&dir).map_err(|e| Error::io(&dir, e))? {
+            let name = entry.map_err(|e| Error::io(&dir, e))?.file_name();
+            let name = name.to_string_lossy().to_string();
+            if name != ".lock" {
+                names.push(name);
+            }
+        }
+        names.sort();
+        Ok(names)
+    }
+
     fn ref_roots(&self) -> Result<Vec<VersionId>> {
         Ok(self.refs()?.into_iter().map(|(_, id)| id).collect())
     }
@@ -140,12 +163,10 @@ impl Store {
     /// The ids of every version reachable from the refs whose manifest reads (the others are
     /// problems `verify` reports).
     pub(crate) fn readable_versions(&self) -> Result<Vec<VersionId>> {
-        let dir = self.root.join("refs");
         let mut roots = Vec::new();
-        for entry in fs::read_dir(&dir).map_err(|e| Error::io(&dir, e))? {
-            let name = entry.map_err(|e| Error::io(&dir, e))?.file_name();
+        for name in self.ref_names()? {
             // Bad refs are reported by verify itself; the good ones still get checked.
-            if let Ok(Some(id)) = self.read_ref(&name.to_string_lossy()) {
+            if let Ok(Some(id)) = self.read_ref(&name) {
                 roots.push(id);
             }
         }

@@ -8,7 +8,7 @@ use rayon::prelude::*;
 
 use super::reach::{list_fanout, mark_version, Marks};
 use super::{Encoding, Store};
-use crate::error::{Error, Result};
+use crate::error::Result;
 use crate::format::{ObjectId, ObjectKind};
 use crate::progress::Progress;
 
@@ -55,13 +55,7 @@ impl Store {
         let mut problems = Vec::new();
         let mut expected = Marks::new();
         let mut roots = Vec::new();
-        let refs_dir = self.root.join("refs");
-        for entry in fs::read_dir(&refs_dir).map_err(|e| Error::io(&refs_dir, e))? {
-            let entry = entry.map_err(|e| Error::io(&refs_dir, e))?;
-            let name = entry.file_name().to_string_lossy().to_string();
-            if name == ".lock" {
-                continue;
-            }
+        for name in self.ref_names()? {
             report.refs += 1;
             let problem = |p: String| Problem {
                 object: format!("refs/{name}"),
@@ -76,7 +70,7 @@ impl Store {
                     continue;
                 }
             };
-            if !self.contains(&id) {
+            if !self.has(&id)? {
                 problems.push(problem(format!("points at missing manifest {id}")));
                 continue;
             }
@@ -99,6 +93,11 @@ impl Store {
             }
             Ok(())
         })?;
+        if let Some(r) = self.remote_parts() {
+            problems.extend(self.remote_verify_objects(r, &expected, &mut report, progress)?);
+            report.problems = problems;
+            return Ok(report);
+        }
         let (objects, stray) = list_fanout(&self.root.join("objects"))?;
         for path in stray {
             problems.push(Problem {

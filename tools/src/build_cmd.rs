@@ -1,5 +1,6 @@
 //! `porepatch build`, `porepatch synth` and the synth → build demo.
 
+use crate::stores;
 use std::path::{Path, PathBuf};
 
 use clap::Args;
@@ -84,7 +85,7 @@ fn resolve(store: &Store, name: &str) -> Result<ObjectId> {
 
 /// Runs `porepatch build`.
 pub fn run_build(args: &BuildArgs) -> Result<BuildReport> {
-    let store = Store::open_or_create(&args.store)?;
+    let store = stores::open_or_create(&args.store)?;
     let list = args
         .subjects
         .clone()

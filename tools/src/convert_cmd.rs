@@ -1,12 +1,13 @@
 //! `porepatch export ubc` and `porepatch import ubc`: the UBC PhotoTour (Brown) layout that
 //! torchvision's `PhotoTour`, HardNet, HyNet and SOSNet read.
 
+use crate::stores;
 use std::path::PathBuf;
 
 use clap::{Args, Subcommand};
 use porepatch::convert::ubc::{export_ubc, import_ubc, ExportOptions, ImportOptions, PairOrigin};
 use porepatch::format::Split;
-use porepatch::{Dataset, Error, Result, Store};
+use porepatch::{Dataset, Error, Result};
 
 use crate::progress::Bar;
 
@@ -122,7 +123,7 @@ pub fn run_export(args: &ExportArgs) -> Result<()> {
         force: a.force,
         remove_stale_cache: a.remove_stale_cache,
     };
-    let store = Store::open(&a.store)?;
+    let store = stores::open(&a.store)?;
     let ds = Dataset::open(&store, &a.reference)?;
     let bar = Bar::new();
     let report = export_ubc(&ds, &a.out, &options, &bar)?;
@@ -160,7 +161,7 @@ pub fn run_import(args: &ImportArgs) -> Result<()> {
         label: a.label.clone(),
         created: None,
     };
-    let store = Store::open_or_create(&a.store)?;
+    let store = stores::open_or_create(&a.store)?;
     let bar = Bar::new();
     let report = import_ubc(&a.dir, &store, &a.reference, &options, &bar)?;
     drop(bar);

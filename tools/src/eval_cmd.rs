@@ -1,6 +1,7 @@
 //! `porepatch eval`: FPR95, its bootstrap interval, ROC AUC and AP of a descriptor on a
 //! version's verification pairs, or of distances computed elsewhere (SPEC.md §8).
 
+use crate::stores;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -10,7 +11,7 @@ use porepatch::eval::{
     evaluate, evaluate_dataset, read_distances, Compat, DatasetReport, EvalOptions, GroupReport,
     PairSet, Report,
 };
-use porepatch::{Dataset, Error, Store};
+use porepatch::{Dataset, Error};
 
 /// Which FPR definition (`--compat`).
 #[derive(Clone, Copy, Debug, ValueEnum)]
@@ -193,7 +194,7 @@ pub fn run(args: &EvalArgs) -> porepatch::Result<ExitCode> {
             rule: "give STORE [REF] --descriptor D, or --distances FILE".into(),
         });
     };
-    let store = Store::open(store)?;
+    let store = stores::open(store)?;
     let name = crate::pick_ref(&store, args.reference.clone())?;
     let ds = Dataset::open(&store, &name)?;
     let descriptor = open(

@@ -7,6 +7,8 @@ mod exit;
 mod mine_cmd;
 mod progress;
 mod report;
+mod stores;
+mod transfer_cmd;
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -24,6 +26,18 @@ use porepatch::{Dataset, Encoding, Progress, Store};
 struct Cli {
     #[command(subcommand)]
     command: Command,
+    /// A setting for remote stores, KEY=VALUE (repeatable): object_store's keys (endpoint,
+    /// region, allow_http, access_key_id, timeout, …) and porepatch's retries, retry_timeout_s,
+    /// concurrency. The backend's environment variables (AWS_*, GOOGLE_*, AZURE_*) apply too.
+    #[arg(long = "store-option", global = true, value_name = "KEY=VALUE")]
+    store_options: Vec<String>,
+    /// Where remote stores' objects are cached (default $XDG_CACHE_HOME/porepatch).
+    #[arg(long, global = true, value_name = "DIR")]
+    cache_dir: Option<PathBuf>,
+    /// Most bytes the cache may hold, e.g. 20g (least recently used objects are evicted; never
+    /// one in use).
+    #[arg(long, global = true, value_name = "SIZE")]
+    cache_limit: Option<String>,
 }
 
 #[derive(Subcommand)]
@@ -57,11 +71,30 @@ enum Command {
         json: bool,
     },
     /// Delete objects unreachable from refs (and temp files of interrupted writers).
-    #[command(after_help = "Example:\n  porepatch gc demo-store")]
+    #[command(
+        after_help = "Example:\n  porepatch gc demo-store\n  porepatch gc s3://bucket/pp --dry-run --grace 2h"
+    )]
     Gc {
-        /// Store directory.
+        /// Store directory or URL.
         store: PathBuf,
+        /// Count what would be deleted; delete nothing.
+        #[arg(long)]
+        dry_run: bool,
+        /// Remote stores: keep unreachable objects younger than this (a push in flight).
+        #[arg(long, default_value = "1h")]
+        grace: humantime::Duration,
     },
+    /// Send versions to another store (only objects it lacks), then move its refs.
+    #[command(
+        after_help = "Example:\n  porepatch push demo-store s3://bucket/porepatch demo\n  porepatch push demo-store s3://bucket/porepatch --dry-run"
+    )]
+    Push(transfer_cmd::TransferArgs),
+    /// Fetch versions from another store (the same copy as push, the other way).
+    #[command(after_help = "Example:\n  porepatch pull s3://bucket/porepatch local-store demo")]
+    Pull(transfer_cmd::TransferArgs),
+    /// Copy a store's refs and what they need into a new local store.
+    #[command(after_help = "Example:\n  porepatch clone s3://bucket/porepatch local-store")]
+    Clone(transfer_cmd::CloneArgs),
     /// Build a version from COLMAP workspaces (the paper's ConstructPatchDataset).
     #[command(
         after_help = "Example:\n  porepatch synth --out ws\n  porepatch build --workspace ws --store store --ref v1 --generator PSIFT"
@@ -142,7 +175,7 @@ fn pick_ref(store: &Store, given: Option<String>) -> porepatch::Result<String> {
                     .collect::<Vec<_>>()
                     .join(", ")
             ),
-            store: store.root().to_path_buf(),
+            store: store.location().into(),
         }),
     }
 }
@@ -155,14 +188,31 @@ fn print_json(value: &serde_json::Value) {
     );
 }
 
+/// The global store flags as library options.
+fn store_options(cli: &Cli) -> porepatch::Result<porepatch::StoreOptions> {
+    let mut options = porepatch::StoreOptions::default();
+    for text in &cli.store_options {
+        let (k, v) = porepatch::StoreOptions::parse_setting(text)?;
+        options = options.setting(k, v);
+    }
+    if let Some(dir) = &cli.cache_dir {
+        options = options.cache_dir(dir);
+    }
+    if let Some(limit) = &cli.cache_limit {
+        options = options.cache_limit(Some(porepatch::store::parse_bytes(limit)?));
+    }
+    Ok(options)
+}
+
 fn run(cli: Cli) -> porepatch::Result<ExitCode> {
+    stores::configure(store_options(&cli)?);
     match cli.command {
         Command::Info {
             store,
             reference,
             json,
         } => {
-            let store = Store::open(&store)?;
+            let store = stores::open(&store)?;
             let name = pick_ref(&store, reference)?;
             let id = store.resolve(&name)?;
             let manifest = store.manifest(&id)?;
@@ -173,7 +223,7 @@ fn run(cli: Cli) -> porepatch::Result<ExitCode> {
             }
         }
         Command::Log { store } => {
-            let store = Store::open(&store)?;
+            let store = stores::open(&store)?;
             let refs = store.refs()?;
             for (id, manifest) in store.versions()? {
                 let names: Vec<String> = refs
@@ -185,7 +235,7 @@ fn run(cli: Cli) -> porepatch::Result<ExitCode> {
             }
         }
         Command::Verify { store, json } => {
-            let store = match Store::open(&store) {
+            let store = match stores::open(&store) {
                 Ok(s) => s,
                 // A store whose config exists but is unusable failed the check; a path that is
                 // not a store at all is bad input (exit 2).
@@ -221,22 +271,33 @@ fn run(cli: Cli) -> porepatch::Result<ExitCode> {
                 return Ok(ExitCode::from(exit::CHECK_FAILED));
             }
         }
-        Command::Gc { store } => {
-            let store = Store::open(&store)?;
-            let rep = store.gc()?;
+        Command::Gc {
+            store,
+            dry_run,
+            grace,
+        } => {
+            let store = stores::open(&store)?;
+            let options = porepatch::store::GcOptions::default()
+                .dry_run(dry_run)
+                .grace(grace.into());
+            let rep = store.gc_with(&options)?;
             println!(
-                "kept {} objects, removed {} ({:.1} MiB), {} temp entries, {} cache entries",
+                "kept {} objects ({} unreachable but recent), {} {} ({:.1} MiB), {} temp entries, {} cache entries",
                 rep.kept,
+                rep.recent_kept,
+                if dry_run { "would remove" } else { "removed" },
                 rep.removed,
                 rep.bytes_freed as f64 / (1 << 20) as f64,
                 rep.temp_removed,
                 rep.cache_removed
             );
         }
+        Command::Push(args) | Command::Pull(args) => transfer_cmd::run_transfer(&args)?,
+        Command::Clone(args) => transfer_cmd::run_clone(&args)?,
         Command::Build(args) => {
             let start = std::time::Instant::now();
             let report = build_cmd::run_build(&args)?;
-            let store = Store::open(&args.store)?;
+            let store = stores::open(&args.store)?;
             let manifest = store.manifest(&report.version)?;
             print!("{}", report::info_text(&store, &report.version, &manifest));
             print!(
@@ -271,9 +332,9 @@ fn run(cli: Cli) -> porepatch::Result<ExitCode> {
             let start = std::time::Instant::now();
             let (store, id, summary) = if procedural {
                 let store = if zstd {
-                    Store::create(&out, Encoding::Zstd)?
+                    stores::create(&out, Encoding::Zstd)?
                 } else {
-                    Store::open_or_create(&out)?
+                    stores::open_or_create(&out)?
                 };
                 let spec = ProceduralSpec {
                     subjects,
@@ -293,7 +354,7 @@ fn run(cli: Cli) -> porepatch::Result<ExitCode> {
                 let report = build_cmd::run_demo(&out, &workspace, &reference, subjects, seed)?;
                 let summary = build_cmd::build_summary(&report, start.elapsed().as_secs_f64());
                 (
-                    Store::open(&out)?,
+                    stores::open(&out)?,
                     report.version,
                     format!(
                         "\nsynthetic workspace at {}\n{summary}",

@@ -1,5 +1,6 @@
 //! `porepatch mine`: offline hard pair mining into a derived version with `table:pairs_hard`.
 
+use crate::stores;
 use std::path::PathBuf;
 
 use clap::Args;
@@ -7,7 +8,7 @@ use porepatch::describe::{self, ModelOptions};
 use porepatch::eval::mine::{mine_hard_pairs, MineOptions};
 use porepatch::eval::{derive_with_hard_pairs, DeriveOptions};
 use porepatch::format::Split;
-use porepatch::{Dataset, Error, ObjectId, Progress, RefExpect, Result, Store};
+use porepatch::{Dataset, Error, ObjectId, Progress, RefExpect, Result};
 
 use crate::progress::Bar;
 
@@ -43,7 +44,7 @@ pub struct MineArgs {
 
 /// Runs `porepatch mine`; prints the new version id and the number of pairs.
 pub fn run(args: &MineArgs) -> Result<()> {
-    let store = Store::open(&args.store)?;
+    let store = stores::open(&args.store)?;
     let ds = Dataset::open(&store, &args.reference)?;
     let split = Split::parse(&args.split)
         .ok_or_else(|| Error::input("--split", &args.split, "must be train, test or holdout"))?;

@@ -16,6 +16,18 @@ impl Bar {
         bar.set_style(style);
         Bar(bar)
     }
+
+    /// A bar counting bytes, with the transfer rate.
+    pub fn bytes() -> Self {
+        let bar = ProgressBar::new(0);
+        let style = ProgressStyle::with_template(
+            "{msg:20} [{bar:40}] {bytes}/{total_bytes} {binary_bytes_per_sec} ({eta} left)",
+        )
+        .unwrap_or_else(|_| ProgressStyle::default_bar())
+        .progress_chars("=> ");
+        bar.set_style(style);
+        Bar(bar)
+    }
 }
 
 impl Progress for Bar {

@@ -24,7 +24,7 @@ pub fn info_text(store: &Store, id: &VersionId, m: &Manifest) -> String {
     out += &format!("version   {id}\n");
     out += &format!(
         "store     {} ({} objects)\n",
-        store.root().display(),
+        store.location(),
         store.encoding().as_str()
     );
     out += &format!(
@@ -95,7 +95,7 @@ pub fn info_text(store: &Store, id: &VersionId, m: &Manifest) -> String {
 pub fn info_json(store: &Store, id: &VersionId, m: &Manifest) -> Value {
     json!({
         "version": id.to_hex(),
-        "store": { "root": store.root().display().to_string(), "encoding": store.encoding().as_str() },
+        "store": { "root": store.location(), "remote": store.is_remote(), "encoding": store.encoding().as_str() },
         "manifest": m,
     })
 }

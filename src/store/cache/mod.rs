@@ -145,6 +145,23 @@ impl Cache {
         Ok(Some(CachedObject { path, len, file }))
     }
 
+    /// The entry for `id` whatever its size, if it is at most `limit` bytes and hashes to `id`
+    /// (for small objects whose size nobody declared: manifests). A damaged entry is removed.
+    pub fn get_unsized(&self, id: &ObjectId, limit: u64) -> Result<Option<CachedObject>> {
+        let path = self.entry_path(id);
+        let len = match fs::metadata(&path) {
+            Ok(m) => m.len(),
+            Err(e) if is_not_found(&e) => return Ok(None),
+            Err(e) => return Err(Error::io(&path, e)),
+        };
+        if len > limit {
+            let file = File::open(&path).map_err(|e| Error::io(&path, e))?;
+            remove_if_same(&path, &file)?;
+            return Ok(None);
+        }
+        self.get(id, len, true)
+    }
+
     /// The entry for `id` (`size` bytes), fetching it with `fetch` when absent or damaged:
     /// `fetch` writes the object's raw bytes, which are verified against `id` and `size`
     /// before they become an entry. At most one fetch of an object runs at a time across

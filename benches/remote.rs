@@ -1,0 +1,423 @@
+//! Remote stores against moto's S3 server on loopback, each beside a baseline in the same run:
+//!
+//! - `push`: `porepatch` (a transfer into a fresh prefix: existence checks, zstd encoding,
+//!   hashing, upload, size check, then the ref) against `object_store` (the same stored object
+//!   bytes `put` to a fresh prefix with the same parallelism, nothing checked);
+//! - `pull`: `porepatch` (a clone into a fresh directory: download, decode, hash, write, fsync,
+//!   re-hash) against `object_store` (every object `get` and written to a file as stored);
+//! - `second_push`: `porepatch` pushing the unchanged version again (must send 0 bytes);
+//! - `first_epoch`: random batches covering the whole version, `remote` (through a fresh, cold
+//!   cache each iteration) against `local` (the warm local store).
+//!
+//! Throughput is raw bytes (`push`, `pull`) or patches (`first_epoch`); `python3
+//! tools/bench-ratios.py` prints each pair's ratio. The version has `POREPATCH_BENCH_PATCHES`
+//! patches (default 8,192 = 32 MiB of pixels). The server is `POREPATCH_TEST_S3_ENDPOINT`, else a
+//! `moto_server` this bench starts.
+//!
+//! ```text
+//! cargo bench --bench remote && python3 tools/bench-ratios.py
+//! ```
+
+#[path = "../tests/remote_common/mod.rs"]
+mod remote_common;
+
+use std::hint::black_box;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use criterion::{criterion_group, criterion_main, Criterion, SamplingMode, Throughput};
+use futures::StreamExt;
+use object_store::aws::AmazonS3Builder;
+use object_store::path::Path as Key;
+use object_store::{ObjectStore, ObjectStoreExt, PutPayload};
+
+use porepatch::format::PATCH_BYTES;
+use porepatch::procedural::{write_procedural_version, ProceduralSpec};
+use porepatch::rng::SplitMix64;
+use porepatch::store::transfer::{clone_store, transfer, TransferOptions};
+use porepatch::{Dataset, Encoding, NoProgress, Store, StoreOptions};
+
+const DEFAULT_PATCHES: usize = 8192;
+const BATCH: usize = 1024;
+const JOBS: usize = 8;
+
+struct Setup {
+    _dir: tempfile::TempDir,
+    dir: PathBuf,
+    local: Store,
+    /// The same version in a local zstd store: the exact bytes an S3 store holds.
+    stored: Vec<(String, Vec<u8>)>,
+    raw_bytes: u64,
+    patches: usize,
+    bucket: String,
+    plain: Arc<dyn ObjectStore>,
+    rt: tokio::runtime::Runtime,
+    prefixes: AtomicU64,
+}
+
+fn setup() -> Setup {
+    let patches = std::env::var("POREPATCH_BENCH_PATCHES")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(DEFAULT_PATCHES);
+    let dir = tempfile::tempdir().expect("temp dir");
+    let path = dir.path().to_path_buf();
+    let local = Store::create(path.join("local"), Encoding::Raw).expect("store");
+    let views = 8;
+    let subjects = 4;
+    let spec = ProceduralSpec {
+        subjects,
+        labels_per_subject: patches.div_ceil(views * subjects).max(1),
+        views,
+        test_every: 4,
+        seed: 3,
+    };
+    write_procedural_version(&local, &spec, "main", &NoProgress).expect("version");
+    let zstd = Store::create(path.join("zstd"), Encoding::Zstd).expect("zstd store");
+    transfer(&local, &zstd, &[], &TransferOptions::default(), &NoProgress).expect("encode");
+    let mut stored = Vec::new();
+    let objects = path.join("zstd").join("objects");
+    for a in std::fs::read_dir(&objects).unwrap() {
+        let a = a.unwrap();
+        for b in std::fs::read_dir(a.path()).unwrap() {
+            let b = b.unwrap();
+            let key = format!(
+                "objects/{}/{}",
+                a.file_name().to_string_lossy(),
+                b.file_name().to_string_lossy()
+            );
+            stored.push((key, std::fs::read(b.path()).unwrap()));
+        }
+    }
+    let raw_bytes = std::fs::read_dir(path.join("local").join("objects"))
+        .unwrap()
+        .flat_map(|a| std::fs::read_dir(a.unwrap().path()).unwrap())
+        .map(|b| b.unwrap().metadata().unwrap().len())
+        .sum();
+    let bucket = remote_common::new_bucket("bench");
+    // The plain client needs the TLS provider porepatch installs on its first connection.
+    #[allow(deprecated)]
+    let _ = rustls::crypto::ring::default_provider().install_default();
+    let plain = AmazonS3Builder::new()
+        .with_endpoint(remote_common::s3_endpoint())
+        .with_allow_http(true)
+        .with_bucket_name(&bucket)
+        .with_region("us-east-1")
+        .with_access_key_id("testing")
+        .with_secret_access_key("testing")
+        .build()
+        .expect("plain S3 client");
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .unwrap();
+    let ds = Dataset::open(&local, "main").unwrap();
+    Setup {
+        _dir: dir,
+        dir: path,
+        patches: ds.len(),
+        local,
+        stored,
+        raw_bytes,
+        bucket,
+        plain: Arc::new(plain),
+        rt,
+        prefixes: AtomicU64::new(0),
+    }
+}
+
+impl Setup {
+    fn fresh_prefix(&self) -> String {
+        format!("p{}", self.prefixes.fetch_add(1, Ordering::Relaxed))
+    }
+
+    fn options(&self, cache: &Path) -> StoreOptions {
+        remote_common::s3_options(cache).setting("concurrency", JOBS.to_string())
+    }
+
+    fn url(&self, prefix: &str) -> String {
+        format!("s3://{}/{prefix}", self.bucket)
+    }
+
+    /// Deletes everything under `prefix` (moto keeps objects in memory).
+    fn clear(&self, prefix: &str) {
+        let plain = self.plain.clone();
+        let prefix = Key::from(prefix);
+        self.rt.block_on(async move {
+            let keys: Vec<_> = plain
+                .list(Some(&prefix))
+                .map(|m| m.unwrap().location)
+                .collect()
+                .await;
+            for key in keys {
+                plain.delete(&key).await.unwrap();
+            }
+        });
+    }
+
+    fn plain_put(&self, prefix: &str) {
+        let plain = self.plain.clone();
+        let items: Vec<_> = self
+            .stored
+            .iter()
+            .map(|(k, v)| (Key::from(format!("{prefix}/{k}")), v.clone()))
+            .collect();
+        self.rt.block_on(async move {
+            futures::stream::iter(items)
+                .map(|(key, bytes)| {
+                    let plain = plain.clone();
+                    async move { plain.put(&key, PutPayload::from(bytes)).await.unwrap() }
+                })
+                .buffer_unordered(JOBS)
+                .collect::<Vec<_>>()
+                .await;
+        });
+    }
+
+    fn plain_get(&self, prefix: &str, out: &Path) {
+        std::fs::create_dir_all(out).unwrap();
+        let plain = self.plain.clone();
+        let keys: Vec<_> = self
+            .stored
+            .iter()
+            .map(|(k, _)| {
+                (
+                    Key::from(format!("{prefix}/{k}")),
+                    out.join(k.replace('/', "_")),
+                )
+            })
+            .collect();
+        self.rt.block_on(async move {
+            futures::stream::iter(keys)
+                .map(|(key, file)| {
+                    let plain = plain.clone();
+                    async move {
+                        let bytes = plain.get(&key).await.unwrap().bytes().await.unwrap();
+                        std::fs::write(file, &bytes).unwrap();
+                    }
+                })
+                .buffer_unordered(JOBS)
+                .collect::<Vec<_>>()
+                .await;
+        });
+    }
+}
+
+fn push(c: &mut Criterion, s: &Setup) {
+    let mut group = c.benchmark_group("push");
+    group.sampling_mode(SamplingMode::Flat).sample_size(10);
+    group.throughput(Throughput::Bytes(s.raw_bytes));
+    group.bench_function("porepatch", |b| {
+        b.iter_custom(|iters| {
+            let mut total = Duration::ZERO;
+            for _ in 0..iters {
+                let prefix = s.fresh_prefix();
+                let dst = Store::create_with(
+                    s.url(&prefix),
+                    Encoding::Zstd,
+                    &s.options(&s.dir.join("push-cache")),
+                )
+                .unwrap();
+                let start = Instant::now();
+                let report = transfer(
+                    &s.local,
+                    &dst,
+                    &[],
+                    &TransferOptions::default(),
+                    &NoProgress,
+                )
+                .unwrap();
+                total += start.elapsed();
+                assert_eq!(report.bytes_sent, s.raw_bytes);
+                s.clear(&prefix);
+            }
+            total
+        })
+    });
+    group.bench_function("object_store", |b| {
+        b.iter_custom(|iters| {
+            let mut total = Duration::ZERO;
+            for _ in 0..iters {
+                let prefix = s.fresh_prefix();
+                let start = Instant::now();
+                s.plain_put(&prefix);
+                total += start.elapsed();
+                s.clear(&prefix);
+            }
+            total
+        })
+    });
+    group.finish();
+}
+
+fn pull(c: &mut Criterion, s: &Setup) {
+    let prefix = s.fresh_prefix();
+    let src = Store::create_with(
+        s.url(&prefix),
+        Encoding::Zstd,
+        &s.options(&s.dir.join("pull-cache")),
+    )
+    .unwrap();
+    transfer(
+        &s.local,
+        &src,
+        &[],
+        &TransferOptions::default(),
+        &NoProgress,
+    )
+    .unwrap();
+    let mut group = c.benchmark_group("pull");
+    group.sampling_mode(SamplingMode::Flat).sample_size(10);
+    group.throughput(Throughput::Bytes(s.raw_bytes));
+    let n = AtomicU64::new(0);
+    group.bench_function("porepatch", |b| {
+        b.iter_custom(|iters| {
+            let mut total = Duration::ZERO;
+            for _ in 0..iters {
+                let out = s
+                    .dir
+                    .join(format!("clone-{}", n.fetch_add(1, Ordering::Relaxed)));
+                let start = Instant::now();
+                black_box(
+                    clone_store(&src, &out, &[], &TransferOptions::default(), &NoProgress).unwrap(),
+                );
+                total += start.elapsed();
+                std::fs::remove_dir_all(&out).unwrap();
+            }
+            total
+        })
+    });
+    group.bench_function("object_store", |b| {
+        b.iter_custom(|iters| {
+            let mut total = Duration::ZERO;
+            for _ in 0..iters {
+                let out = s
+                    .dir
+                    .join(format!("get-{}", n.fetch_add(1, Ordering::Relaxed)));
+                let start = Instant::now();
+                s.plain_get(&prefix, &out);
+                total += start.elapsed();
+                std::fs::remove_dir_all(&out).unwrap();
+            }
+            total
+        })
+    });
+    group.finish();
+
+    let mut group = c.benchmark_group("second_push");
+    group.sampling_mode(SamplingMode::Flat).sample_size(10);
+    group.bench_function("porepatch", |b| {
+        b.iter(|| {
+            let report = transfer(
+                &s.local,
+                &src,
+                &[],
+                &TransferOptions::default(),
+                &NoProgress,
+            )
+            .unwrap();
+            assert_eq!((report.objects_sent, report.bytes_sent), (0, 0));
+        })
+    });
+    group.finish();
+    s.clear(&prefix);
+}
+
+/// Random batches that together touch every patch once.
+fn epoch_batches(patches: usize) -> Vec<Vec<u32>> {
+    let mut order: Vec<u32> = (0..patches as u32).collect();
+    let mut rng = SplitMix64::new(7);
+    for i in (1..order.len()).rev() {
+        let j = (rng.next_u64() % (i as u64 + 1)) as usize;
+        order.swap(i, j);
+    }
+    order.chunks(BATCH).map(|c| c.to_vec()).collect()
+}
+
+fn first_epoch(c: &mut Criterion, s: &Setup) {
+    let prefix = s.fresh_prefix();
+    let src = Store::create_with(
+        s.url(&prefix),
+        Encoding::Zstd,
+        &s.options(&s.dir.join("epoch-cache")),
+    )
+    .unwrap();
+    transfer(
+        &s.local,
+        &src,
+        &[],
+        &TransferOptions::default(),
+        &NoProgress,
+    )
+    .unwrap();
+    let batches = epoch_batches(s.patches);
+    let mut buffer = vec![0u8; BATCH * PATCH_BYTES];
+    let mut group = c.benchmark_group("first_epoch");
+    group.sampling_mode(SamplingMode::Flat).sample_size(10);
+    group.throughput(Throughput::Elements(s.patches as u64));
+    let n = AtomicU64::new(0);
+    group.bench_function("remote", |b| {
+        b.iter_custom(|iters| {
+            let mut total = Duration::ZERO;
+            for _ in 0..iters {
+                let cache = s
+                    .dir
+                    .join(format!("cold-{}", n.fetch_add(1, Ordering::Relaxed)));
+                let start = Instant::now();
+                let store = Store::open_with(s.url(&prefix), &s.options(&cache)).unwrap();
+                let ds = Dataset::open(&store, "main").unwrap();
+                for batch in &batches {
+                    ds.gather(batch, &mut buffer[..batch.len() * PATCH_BYTES])
+                        .unwrap();
+                }
+                total += start.elapsed();
+                drop(ds);
+                std::fs::remove_dir_all(&cache).unwrap();
+            }
+            total
+        })
+    });
+    group.bench_function("local", |b| {
+        let ds = Dataset::open(&s.local, "main").unwrap();
+        b.iter(|| {
+            for batch in &batches {
+                ds.gather(batch, &mut buffer[..batch.len() * PATCH_BYTES])
+                    .unwrap();
+            }
+        })
+    });
+    group.finish();
+
+    // Cache hit after re-open: the warm cache answers everything but the ref.
+    let warm = s.dir.join("warm");
+    let store = Store::open_with(s.url(&prefix), &s.options(&warm)).unwrap();
+    let ds = Dataset::open(&store, "main").unwrap();
+    for batch in &batches {
+        ds.gather(batch, &mut buffer[..batch.len() * PATCH_BYTES])
+            .unwrap();
+    }
+    let before = store.remote_requests().unwrap();
+    let again = Dataset::open(&store, "main").unwrap();
+    for batch in &batches {
+        again
+            .gather(batch, &mut buffer[..batch.len() * PATCH_BYTES])
+            .unwrap();
+    }
+    let requests = store.remote_requests().unwrap() - before;
+    println!("re-open with a warm cache: {requests} request(s) (the ref)");
+    assert_eq!(requests, 1);
+    s.clear(&prefix);
+}
+
+fn benches(c: &mut Criterion) {
+    let s = setup();
+    push(c, &s);
+    pull(c, &s);
+    first_epoch(c, &s);
+}
+
+criterion_group!(remote, benches);
+criterion_main!(remote);

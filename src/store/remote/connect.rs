@@ -1,0 +1,183 @@
+//! Building an `object_store` backend from a URL, the environment and `key=value` settings.
+
+use std::collections::HashMap;
+use std::str::FromStr;
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use object_store::memory::InMemory;
+use object_store::path::Path as KeyPath;
+use object_store::{ObjectStore, RetryConfig};
+
+use super::{Backend, Remote};
+use crate::error::{Error, Result};
+
+/// porepatch's own settings (not passed to the backend).
+struct Tuning {
+    retries: usize,
+    retry_timeout: Duration,
+    concurrency: usize,
+}
+
+/// In-process `memory://NAME` stores: one per name for the life of the process, so that opening
+/// the same URL twice reaches the same objects (as a real remote would).
+static MEMORY: Mutex<Option<HashMap<String, Arc<InMemory>>>> = Mutex::new(None);
+
+fn memory_store(name: &str) -> Arc<InMemory> {
+    // A poisoned lock only means another thread panicked while inserting; the map is intact.
+    let mut guard = MEMORY.lock().unwrap_or_else(|p| p.into_inner());
+    guard
+        .get_or_insert_with(HashMap::new)
+        .entry(name.to_string())
+        .or_insert_with(|| Arc::new(InMemory::new()))
+        .clone()
+}
+
+fn setting_error(url: &url::Url, key: &str, value: &str, rule: impl Into<String>) -> Error {
+    Error::input(format!("store option {key} for {url}"), value, rule)
+}
+
+/// Splits porepatch's own settings off the backend's.
+fn tuning(
+    url: &url::Url,
+    settings: &[(String, String)],
+) -> Result<(Tuning, Vec<(String, String)>)> {
+    let mut tuning = Tuning {
+        retries: 5,
+        retry_timeout: Duration::from_secs(60),
+        concurrency: 8,
+    };
+    let mut rest = Vec::new();
+    for (key, value) in settings {
+        let number = || {
+            value
+                .parse::<u64>()
+                .map_err(|_| setting_error(url, key, value, "must be a non-negative integer"))
+        };
+        match key.as_str() {
+            "retries" => tuning.retries = number()?.min(100) as usize,
+            "retry_timeout_s" => tuning.retry_timeout = Duration::from_secs(number()?.min(3600)),
+            "concurrency" => {
+                tuning.concurrency = match number()? {
+                    n @ 1..=256 => n as usize,
+                    _ => return Err(setting_error(url, key, value, "must be 1..=256")),
+                }
+            }
+            _ => rest.push((key.to_ascii_lowercase(), value.clone())),
+        }
+    }
+    Ok((tuning, rest))
+}
+
+/// Applies `settings` through the backend's typed configuration keys; an unknown key is an
+/// error (a typo must not be silently ignored).
+macro_rules! configure {
+    ($builder:expr, $key:ty, $url:expr, $settings:expr) => {{
+        let mut builder = $builder;
+        for (k, v) in $settings {
+            let key = <$key>::from_str(k).map_err(|e| setting_error($url, k, v, e.to_string()))?;
+            builder = builder.with_config(key, v.clone());
+        }
+        builder
+    }};
+}
+
+fn backend_error(url: &url::Url, source: object_store::Error) -> Error {
+    Error::Remote {
+        store: url.as_str().trim_end_matches('/').to_string(),
+        op: "connect",
+        key: String::new(),
+        source: Box::new(source),
+    }
+}
+
+/// Connects to the store at `url` (see [`super::super::StoreOptions::settings`]).
+pub(crate) fn connect(url: &url::Url, settings: &[(String, String)]) -> Result<Remote> {
+    super::install_tls_provider();
+    let (tuning, settings) = tuning(url, settings)?;
+    let retry = RetryConfig {
+        max_retries: tuning.retries,
+        retry_timeout: tuning.retry_timeout,
+        ..RetryConfig::default()
+    };
+    let scheme = url.scheme().to_ascii_lowercase();
+    let fail = |e| backend_error(url, e);
+    let (store, backend, prefix): (Arc<dyn ObjectStore>, Backend, &str) = match scheme.as_str() {
+        "memory" => {
+            if !settings.is_empty() {
+                return Err(setting_error(
+                    url,
+                    &settings[0].0,
+                    &settings[0].1,
+                    "memory:// takes no settings",
+                ));
+            }
+            let name = url.host_str().unwrap_or("");
+            (memory_store(name), Backend::Memory, url.path())
+        }
+        "s3" | "s3a" => {
+            use object_store::aws::{AmazonS3Builder, AmazonS3ConfigKey};
+            let b = AmazonS3Builder::from_env().with_url(url.as_str());
+            let b = configure!(b, AmazonS3ConfigKey, url, &settings);
+            (
+                Arc::new(b.with_retry(retry).build().map_err(fail)?),
+                Backend::S3,
+                url.path(),
+            )
+        }
+        "gs" => {
+            use object_store::gcp::{GoogleCloudStorageBuilder, GoogleConfigKey};
+            let b = GoogleCloudStorageBuilder::from_env().with_url(url.as_str());
+            let b = configure!(b, GoogleConfigKey, url, &settings);
+            (
+                Arc::new(b.with_retry(retry).build().map_err(fail)?),
+                Backend::Gcs,
+                url.path(),
+            )
+        }
+        "az" | "azure" | "abfs" | "abfss" | "adl" => {
+            use object_store::azure::{AzureConfigKey, MicrosoftAzureBuilder};
+            let b = MicrosoftAzureBuilder::from_env().with_url(url.as_str());
+            let b = configure!(b, AzureConfigKey, url, &settings);
+            (
+                Arc::new(b.with_retry(retry).build().map_err(fail)?),
+                Backend::Azure,
+                url.path(),
+            )
+        }
+        "http" | "https" => {
+            use object_store::http::HttpBuilder;
+            use object_store::ClientConfigKey;
+            let base = &url[..url::Position::BeforePath];
+            let b = HttpBuilder::new().with_url(base);
+            let b = configure!(b, ClientConfigKey, url, &settings);
+            (
+                Arc::new(b.with_retry(retry).build().map_err(fail)?),
+                Backend::Http,
+                url.path(),
+            )
+        }
+        other => {
+            return Err(Error::input(
+                "store location",
+                url.as_str(),
+                format!("{other}:// is not a remote store scheme"),
+            ))
+        }
+    };
+    let prefix = KeyPath::from_url_path(prefix).map_err(|e| {
+        Error::input(
+            "store location",
+            url.as_str(),
+            format!("bad key prefix: {e}"),
+        )
+    })?;
+    Ok(Remote {
+        store,
+        prefix,
+        location: url.as_str().trim_end_matches('/').to_string(),
+        backend,
+        concurrency: tuning.concurrency,
+        requests: Default::default(),
+    })
+}

@@ -1,0 +1,197 @@
+//! The README's publish → clone → read walk-through, through the binary, against moto's S3
+//! server on loopback: push (dry run, real, again), info/eval/export/mine/verify/gc on the
+//! bucket, clone, and the exit code of a lost ref race.
+
+mod common;
+#[path = "../../tests/remote_common/mod.rs"]
+mod remote_common;
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+use common::{s, stderr, stdout, EPOCH};
+use serde_json::Value;
+
+/// Runs the binary configured for the test S3 server through the usual AWS variables.
+fn pp(cache: &Path, args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_porepatch"))
+        .args(args)
+        .args(["--cache-dir", s(cache)])
+        .env("SOURCE_DATE_EPOCH", EPOCH)
+        .env("AWS_ENDPOINT_URL", remote_common::s3_endpoint())
+        .env("AWS_ALLOW_HTTP", "true")
+        .env("AWS_ACCESS_KEY_ID", "testing")
+        .env("AWS_SECRET_ACCESS_KEY", "testing")
+        .env("AWS_REGION", "us-east-1")
+        .output()
+        .expect("spawn porepatch")
+}
+
+fn ok(cache: &Path, args: &[&str]) -> String {
+    let o = pp(cache, args);
+    assert!(
+        o.status.success(),
+        "porepatch {args:?} failed ({:?})\nstdout:\n{}\nstderr:\n{}",
+        o.status,
+        stdout(&o),
+        stderr(&o)
+    );
+    stdout(&o)
+}
+
+fn json(cache: &Path, args: &[&str]) -> Value {
+    let text = ok(cache, args);
+    serde_json::from_str(&text).unwrap_or_else(|e| panic!("{args:?}: not JSON ({e}):\n{text}"))
+}
+
+fn files(dir: &Path) -> Vec<(String, Vec<u8>)> {
+    let mut out = Vec::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for entry in std::fs::read_dir(&d).unwrap() {
+            let path = entry.unwrap().path();
+            if path.is_dir() {
+                stack.push(path);
+            } else {
+                let name = path.strip_prefix(dir).unwrap().display().to_string();
+                out.push((name, std::fs::read(&path).unwrap()));
+            }
+        }
+    }
+    out.sort();
+    out
+}
+
+#[test]
+fn publish_clone_and_read_on_s3() {
+    let dir = tempfile::tempdir().unwrap();
+    let cache = dir.path().join("cache");
+    let local = dir.path().join("local");
+    let bucket = remote_common::new_bucket("cli");
+    let url = format!("s3://{bucket}/porepatch");
+    ok(
+        &cache,
+        &[
+            "demo",
+            "--procedural",
+            "--out",
+            s(&local),
+            "--subjects",
+            "4",
+            "--labels",
+            "60",
+            "--views",
+            "4",
+        ],
+    );
+
+    let plan = json(
+        &cache,
+        &["push", s(&local), &url, "demo", "--dry-run", "--json"],
+    );
+    assert_eq!(plan["dry_run"], true);
+    let needed = plan["objects_needed"].as_u64().unwrap();
+    assert_eq!(plan["objects_sent"].as_u64(), Some(needed));
+    assert_eq!(
+        pp(&cache, &["info", &url, "demo"]).status.code(),
+        Some(2),
+        "a dry run creates nothing"
+    );
+
+    let text = ok(&cache, &["push", s(&local), &url, "demo"]);
+    assert!(
+        text.contains(&format!("{needed} of {needed} objects sent")),
+        "{text}"
+    );
+    let again = json(&cache, &["push", s(&local), &url, "demo", "--json"]);
+    assert_eq!(
+        (again["objects_sent"].as_u64(), again["bytes_sent"].as_u64()),
+        (Some(0), Some(0))
+    );
+
+    let info_local = json(&cache, &["info", s(&local), "demo", "--json"]);
+    let info_remote = json(&cache, &["info", &url, "demo", "--json"]);
+    assert_eq!(info_local["version"], info_remote["version"]);
+    assert_eq!(info_remote["store"]["remote"], true);
+    assert!(ok(&cache, &["verify", &url]).starts_with("ok:"));
+
+    let cloned = dir.path().join("cloned");
+    ok(&cache, &["clone", &url, s(&cloned)]);
+    assert_eq!(
+        files(&local.join("objects")),
+        files(&cloned.join("objects"))
+    );
+    assert!(ok(&cache, &["verify", s(&cloned)]).starts_with("ok:"));
+
+    // Every reader works on the bucket and agrees with the local store.
+    let eval = |store: &str| {
+        let mut v = json(
+            &cache,
+            &["eval", store, "demo", "--descriptor", "raw", "--json"],
+        );
+        // Timings differ run to run; everything else must agree.
+        for timing in ["describe_seconds", "patches_per_second"] {
+            v.as_object_mut().unwrap().remove(timing);
+        }
+        v
+    };
+    assert_eq!(eval(s(&local)), eval(&url));
+    let (ubc_local, ubc_remote) = (dir.path().join("ubc-l"), dir.path().join("ubc-r"));
+    ok(
+        &cache,
+        &["export", "ubc", s(&local), "demo", "--out", s(&ubc_local)],
+    );
+    ok(
+        &cache,
+        &["export", "ubc", &url, "demo", "--out", s(&ubc_remote)],
+    );
+    assert_eq!(files(&ubc_local), files(&ubc_remote));
+    for store in [s(&local).to_string(), url.clone()] {
+        ok(
+            &cache,
+            &[
+                "mine",
+                &store,
+                "demo",
+                "--descriptor",
+                "raw",
+                "--k",
+                "2",
+                "--ref",
+                "demo-hard",
+            ],
+        );
+    }
+    assert_eq!(
+        json(&cache, &["info", s(&local), "demo-hard", "--json"])["version"],
+        json(&cache, &["info", &url, "demo-hard", "--json"])["version"]
+    );
+    let gc = ok(&cache, &["gc", &url, "--dry-run", "--grace", "0s"]);
+    assert!(gc.contains("would remove 0"), "{gc}");
+
+    // A different history at the same ref: refused (exit 4) unless forced.
+    let other = dir.path().join("other");
+    ok(
+        &cache,
+        &[
+            "demo",
+            "--procedural",
+            "--out",
+            s(&other),
+            "--seed",
+            "9",
+            "--subjects",
+            "2",
+            "--labels",
+            "20",
+        ],
+    );
+    let o = pp(&cache, &["push", s(&other), &url, "demo"]);
+    assert_eq!(o.status.code(), Some(4), "{}", stderr(&o));
+    assert!(stderr(&o).contains("fast-forward"), "{}", stderr(&o));
+    ok(&cache, &["push", s(&other), &url, "demo", "--force"]);
+    assert_eq!(
+        json(&cache, &["info", s(&other), "demo", "--json"])["version"],
+        json(&cache, &["info", &url, "demo", "--json"])["version"]
+    );
+}
