@@ -22,7 +22,7 @@ fn local_version(dir: &Path) -> (Store, VersionId) {
         test_every: 2,
         seed: 11,
     };
-    // Two shards of ~11.5 MB: multipart uploads (8 MiB parts) and multi-chunk downloads.
+    // Two shards of ~11.5 MB: multipart uploads (5 MiB parts, below) and multi-chunk downloads.
     let id = write_procedural_version(&store, &spec, "main", &NoProgress).unwrap();
     (store, id)
 }
@@ -30,15 +30,11 @@ fn local_version(dir: &Path) -> (Store, VersionId) {
 /// Options reaching the S3 server through `endpoint`, with a short request timeout so stalls
 /// cost seconds.
 fn options(endpoint: &str, cache: &Path, retries: &str) -> StoreOptions {
-    remote_common::s3_settings()
-        .into_iter()
-        .filter(|(k, _)| k != "endpoint" && k != "retries")
-        .fold(StoreOptions::default().cache_dir(cache), |o, (k, v)| {
-            o.setting(k, v)
-        })
-        .setting("endpoint", endpoint)
+    // A later setting overrides an earlier one.
+    remote_common::s3_options_via(endpoint, cache)
         .setting("retries", retries)
         .setting("timeout", "2s")
+        .setting("part_size", "5m")
 }
 
 fn patches(ds: &Dataset) -> Vec<u8> {
@@ -182,14 +178,7 @@ fn a_spent_retry_budget_fails_clearly_and_a_rerun_sends_only_the_rest() {
 fn cut_downloads_never_leave_an_entry_in_the_cache() {
     let dir = tempfile::tempdir().unwrap();
     let (local, _) = local_version(&dir.path().join("local"));
-    let bucket = remote_common::new_bucket("cache");
-    let url = format!("s3://{bucket}/pp");
-    let direct = Store::create_with(
-        &url,
-        Encoding::Zstd,
-        &remote_common::s3_options(&dir.path().join("d")),
-    )
-    .unwrap();
+    let (url, direct) = remote_common::new_s3_store("cache", &dir.path().join("d"));
     transfer(
         &local,
         &direct,

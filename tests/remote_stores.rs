@@ -8,7 +8,7 @@ use std::sync::{Arc, Barrier};
 
 use porepatch::procedural::{write_procedural_version, ProceduralSpec};
 use porepatch::store::transfer::{clone_store, transfer, TransferOptions};
-use porepatch::store::GcOptions;
+use porepatch::store::{Cache, GcOptions};
 use porepatch::{
     Dataset, Encoding, Error, NoProgress, ObjectId, RefExpect, Store, StoreOptions, VersionId,
 };
@@ -263,21 +263,47 @@ fn eight_publishers_one_winner_per_round() {
 
 #[test]
 fn s3_publish_clone_gc_and_conflicts_on_moto() {
-    let dir = tempfile::tempdir().unwrap();
-    let (local, id) = local_version(&dir.path().join("local"), 6);
     let bucket = remote_common::new_bucket("publish");
     let url = format!("s3://{bucket}/datasets/porepatch");
-    let options = remote_common::s3_options(&dir.path().join("cache"));
-    let s3 = Store::create_with(&url, Encoding::Zstd, &options).unwrap();
+    publish_clone_gc_and_conflicts(&url, &remote_common::s3_options);
+}
 
-    let first = transfer(&local, &s3, &[], &TransferOptions::default(), &NoProgress).unwrap();
+#[test]
+fn azure_publish_clone_gc_and_conflicts_on_azurite() {
+    let container = remote_common::new_container("publish");
+    let url = format!("az://{container}/datasets/porepatch");
+    publish_clone_gc_and_conflicts(&url, &remote_common::azure_options);
+}
+
+/// Publish, re-publish (nothing sent), read and verify from a second handle, clone, the
+/// conditional writes of refs, and gc with its grace period, on the store at `url`.
+fn publish_clone_gc_and_conflicts(url: &str, options: &dyn Fn(&Path) -> StoreOptions) {
+    let dir = tempfile::tempdir().unwrap();
+    let (local, id) = local_version(&dir.path().join("local"), 6);
+    let store =
+        Store::create_with(url, Encoding::Zstd, &options(&dir.path().join("cache"))).unwrap();
+
+    let first = transfer(
+        &local,
+        &store,
+        &[],
+        &TransferOptions::default(),
+        &NoProgress,
+    )
+    .unwrap();
     assert_eq!(first.objects_sent, first.objects_needed);
-    let second = transfer(&local, &s3, &[], &TransferOptions::default(), &NoProgress).unwrap();
+    let second = transfer(
+        &local,
+        &store,
+        &[],
+        &TransferOptions::default(),
+        &NoProgress,
+    )
+    .unwrap();
     assert_eq!((second.objects_sent, second.bytes_sent), (0, 0));
 
     // A second handle (another machine) reads and verifies it.
-    let reader =
-        Store::open_with(&url, &remote_common::s3_options(&dir.path().join("cache2"))).unwrap();
+    let reader = Store::open_with(url, &options(&dir.path().join("cache2"))).unwrap();
     assert_eq!(reader.encoding(), Encoding::Zstd);
     let want = all_patches(&Dataset::open(&local, "main").unwrap());
     assert_eq!(all_patches(&Dataset::open(&reader, "main").unwrap()), want);
@@ -297,24 +323,24 @@ fn s3_publish_clone_gc_and_conflicts_on_moto() {
     );
 
     // Conditional writes: create-if-absent and swap-if-unchanged, with the winner named.
-    let err = s3.set_ref("main", &id, RefExpect::Absent).unwrap_err();
+    let err = store.set_ref("main", &id, RefExpect::Absent).unwrap_err();
     assert!(matches!(err, Error::RefConflict { .. }), "{err}");
-    s3.set_ref("copy", &id, RefExpect::Absent).unwrap();
-    assert!(s3.set_ref("copy", &id, RefExpect::Absent).is_err());
-    s3.set_ref("copy", &id, RefExpect::Is(id)).unwrap();
+    store.set_ref("copy", &id, RefExpect::Absent).unwrap();
+    assert!(store.set_ref("copy", &id, RefExpect::Absent).is_err());
+    store.set_ref("copy", &id, RefExpect::Is(id)).unwrap();
     assert_eq!(
         reader.refs().unwrap(),
         vec![("copy".to_string(), id), ("main".to_string(), id)]
     );
 
     // gc: nothing is unreachable; then an orphan, kept while young, removed after the grace.
-    let orphan = s3
+    let orphan = store
         .put(porepatch::format::ObjectKind::Shard, b"orphan")
         .unwrap()
         .id;
-    let keep = s3.gc_with(&GcOptions::default()).unwrap();
+    let keep = store.gc_with(&GcOptions::default()).unwrap();
     assert_eq!((keep.removed, keep.recent_kept), (0, 1));
-    let dry = s3
+    let dry = store
         .gc_with(
             &GcOptions::default()
                 .grace(std::time::Duration::ZERO)
@@ -322,12 +348,12 @@ fn s3_publish_clone_gc_and_conflicts_on_moto() {
         )
         .unwrap();
     assert_eq!(dry.removed, 1);
-    assert!(s3.has(&orphan).unwrap());
-    let done = s3
+    assert!(store.has(&orphan).unwrap());
+    let done = store
         .gc_with(&GcOptions::default().grace(std::time::Duration::ZERO))
         .unwrap();
     assert_eq!((done.removed, done.kept), (1, first.objects_needed));
-    assert!(!s3.has(&orphan).unwrap());
+    assert!(!store.has(&orphan).unwrap());
     assert!(reader.verify(&NoProgress).unwrap().is_ok());
 }
 
@@ -371,4 +397,82 @@ fn http_store_reads_verifies_and_refuses_writes() {
         .get(&shard.id, shard.raw_size, false)
         .unwrap()
         .is_none());
+}
+
+/// Set in the children of `processes_share_one_cache_and_download_each_object_once`:
+/// `endpoint|url|cache dir`.
+const READER_ENV: &str = "POREPATCH_TEST_SHARED_CACHE_READER";
+
+/// The child side of the shared-cache test: reads every patch through the shared cache and
+/// prints their hash. Run only when asked.
+#[test]
+#[ignore = "child process of processes_share_one_cache_and_download_each_object_once"]
+fn child_reader() {
+    let Ok(spec) = std::env::var(READER_ENV) else {
+        return;
+    };
+    let parts: Vec<&str> = spec.split('|').collect();
+    let options = remote_common::s3_options_via(parts[0], Path::new(parts[2]));
+    let store = Store::open_with(parts[1], &options).expect("child: open");
+    let ds = Dataset::open(&store, "main").expect("child: dataset");
+    println!("PATCHES {}", ObjectId::of(&all_patches(&ds)).to_hex());
+}
+
+#[test]
+fn processes_share_one_cache_and_download_each_object_once() {
+    use remote_common::fault_proxy::{FaultProxy, Plan};
+    let dir = tempfile::tempdir().unwrap();
+    let (local, _) = local_version(&dir.path().join("local"), 8);
+    let want = ObjectId::of(&all_patches(&Dataset::open(&local, "main").unwrap())).to_hex();
+    let (url, s3) = remote_common::new_s3_store("shared", &dir.path().join("w"));
+    let pushed = transfer(&local, &s3, &[], &TransferOptions::default(), &NoProgress).unwrap();
+
+    // Four processes start at once on one cache directory, behind a proxy that logs requests.
+    let proxy = FaultProxy::start(remote_common::s3_endpoint(), Plan::none());
+    let cache = dir.path().join("shared-cache");
+    let exe = std::env::current_exe().unwrap();
+    let children: Vec<_> = (0..4)
+        .map(|_| {
+            std::process::Command::new(&exe)
+                .args([
+                    "--exact",
+                    "child_reader",
+                    "--nocapture",
+                    "--include-ignored",
+                ])
+                .env(
+                    READER_ENV,
+                    format!("{}|{url}|{}", proxy.endpoint, cache.display()),
+                )
+                .stdout(std::process::Stdio::piped())
+                .spawn()
+                .unwrap()
+        })
+        .collect();
+    for child in children {
+        let out = child.wait_with_output().unwrap();
+        assert!(out.status.success(), "child failed");
+        let text = String::from_utf8_lossy(&out.stdout);
+        assert!(text.contains(&format!("PATCHES {want}")), "{text}");
+    }
+    let log = proxy.log.lock().unwrap().clone();
+    let object_gets: Vec<&String> = log
+        .iter()
+        .filter(|l| l.starts_with("GET ") && l.contains("/objects/"))
+        .collect();
+    let distinct: std::collections::BTreeSet<&String> = object_gets.iter().copied().collect();
+    // A reader fetches the manifest, the tables it opens and every shard: each exactly once
+    // across the four processes.
+    let shards = Dataset::open(&local, "main").unwrap().num_shards() as u64;
+    assert!(
+        distinct.len() as u64 >= shards + 3 && (distinct.len() as u64) < pushed.objects_needed + 1,
+        "{log:?}"
+    );
+    assert_eq!(
+        object_gets.len(),
+        distinct.len(),
+        "one download per object: {log:?}"
+    );
+    let usage = Cache::open(&cache, None).unwrap().usage().unwrap();
+    assert_eq!(usage.entries, distinct.len() as u64);
 }

@@ -77,8 +77,9 @@ pub struct StoreOptions {
     /// `AWS_*` variables: `AWS_ENDPOINT_URL`, `AWS_ALLOW_HTTP`, `AWS_ACCESS_KEY_ID`, …; for GCS
     /// `GOOGLE_*`; for Azure `AZURE_*`). Keys are `object_store`'s configuration keys
     /// (`endpoint`, `region`, `allow_http`, `timeout`, …) plus porepatch's own `retries` (per
-    /// request, default 5), `retry_timeout_s` (default 60) and `concurrency` (parallel object
-    /// transfers, default 8).
+    /// request, default 5), `retry_timeout_s` (default 60), `concurrency` (parallel object
+    /// transfers, default 8) and `part_size` (multipart part size, default 16m; smaller objects
+    /// go in one request).
     pub settings: Vec<(String, String)>,
     /// The object cache directory (default `$XDG_CACHE_HOME/porepatch`, else
     /// `$HOME/.cache/porepatch`).

@@ -188,7 +188,11 @@ impl Store {
         options: &StoreOptions,
     ) -> Result<Store> {
         let root = match Location::from_path(path.as_ref())? {
-            Location::Remote(url) => return Store::open_remote(&url, options, Some(encoding)),
+            Location::Remote(url) => {
+                let store = Store::open_remote(&url, options, Some(encoding), true)?;
+                // Invariant: with `create`, open_remote writes the configuration when absent.
+                return Ok(store.expect("open_remote creates a missing store"));
+            }
             Location::Local(root) => root,
         };
         if root.join(CONFIG_FILE).exists() {
@@ -231,36 +235,62 @@ impl Store {
 
     /// [`Store::open`] with options.
     pub fn open_with(path_or_url: impl AsRef<Path>, options: &StoreOptions) -> Result<Store> {
-        let root = match Location::from_path(path_or_url.as_ref())? {
-            Location::Remote(url) => return Store::open_remote(&url, options, None),
-            Location::Local(root) => root,
-        };
-        let config_path = root.join(CONFIG_FILE);
-        let bytes = fsutil::read_at_most(&config_path, MAX_CONFIG_BYTES).map_err(|e| {
-            if is_not_found(&e) {
-                Error::InvalidStore {
-                    path: root.clone(),
-                    reason: format!("{CONFIG_FILE} not found (create the store first)"),
-                }
-            } else {
-                Error::io(&config_path, e)
-            }
-        })?;
-        let encoding = parse_config(&bytes, &config_path)?;
-        Ok(Store {
-            root,
-            encoding,
-            remote: None,
+        let given = path_or_url.as_ref();
+        Store::open_if_exists(given, options)?.ok_or_else(|| Error::InvalidStore {
+            path: given.to_path_buf(),
+            reason: format!("{CONFIG_FILE} not found (create the store first, e.g. by a push)"),
         })
     }
 
-    /// Opens the store at `path`, creating a raw store there if none exists.
-    pub fn open_or_create(path: impl AsRef<Path>) -> Result<Store> {
-        if path.as_ref().join(CONFIG_FILE).exists() {
-            Store::open(path)
-        } else {
-            Store::create(path, Encoding::Raw)
+    /// Opens the store at a path or URL, or `None` when there is no store there (no
+    /// `porepatch-store.json`; anything else wrong with it is an error).
+    pub fn open_if_exists(
+        path_or_url: impl AsRef<Path>,
+        options: &StoreOptions,
+    ) -> Result<Option<Store>> {
+        let root = match Location::from_path(path_or_url.as_ref())? {
+            Location::Remote(url) => return Store::open_remote(&url, options, None, false),
+            Location::Local(root) => root,
+        };
+        let config_path = root.join(CONFIG_FILE);
+        let bytes = match fsutil::read_at_most(&config_path, MAX_CONFIG_BYTES) {
+            Ok(b) => b,
+            Err(e) if is_not_found(&e) => return Ok(None),
+            Err(e) => return Err(Error::io(&config_path, e)),
+        };
+        let encoding = parse_config(&bytes, &config_path)?;
+        Ok(Some(Store {
+            root,
+            encoding,
+            remote: None,
+        }))
+    }
+
+    /// Opens the store at a path or URL, creating it when absent: `raw` for a directory
+    /// (readers map it in place), `zstd` for a remote store (objects cross the network
+    /// compressed). An existing store keeps its encoding.
+    pub fn open_or_create_with(
+        path_or_url: impl AsRef<Path>,
+        options: &StoreOptions,
+    ) -> Result<Store> {
+        let given = path_or_url.as_ref();
+        match Location::from_path(given)? {
+            Location::Remote(url) => {
+                let store = Store::open_remote(&url, options, Some(Encoding::Zstd), false)?;
+                // Invariant: with `create`, open_remote writes the configuration when absent.
+                Ok(store.expect("open_remote creates a missing store"))
+            }
+            Location::Local(_) => match Store::open_if_exists(given, options)? {
+                Some(store) => Ok(store),
+                None => Store::create_with(given, Encoding::Raw, options),
+            },
         }
+    }
+
+    /// Opens the store at `path`, creating it if none exists ([`Store::open_or_create_with`]
+    /// with the default options).
+    pub fn open_or_create(path: impl AsRef<Path>) -> Result<Store> {
+        Store::open_or_create_with(path, &StoreOptions::default())
     }
 
     /// The store's directory; for a remote store, its local work directory (under the cache
@@ -376,8 +406,9 @@ impl Store {
         self.put_inner(kind, None, write)
     }
 
-    /// [`Store::put_with`] for bytes that must hash to `expected` (a copy from another store):
-    /// bytes that do not are refused before anything is published.
+    /// [`Store::put_with`] for bytes that must hash to `expected` (a copy from another store
+    /// that found this store without the object): bytes that do not are refused before
+    /// anything is published, and a remote store is not asked again whether it holds it.
     pub fn put_expecting(
         &self,
         kind: ObjectKind,
@@ -418,7 +449,7 @@ impl Store {
             });
         }
         if let Some(r) = self.remote_parts() {
-            let sent = self.remote_publish(r, &temp, &id);
+            let sent = self.remote_publish(r, &temp, &id, expected.is_none());
             let _ = fs::remove_file(&temp);
             sent?;
             return Ok(ObjectRef { id, kind, raw_size });
@@ -470,7 +501,11 @@ impl Store {
                 )
             }
         };
-        fsutil::sync_file(&file, temp)?;
+        // A remote store's temp file only feeds an upload and is deleted after it: durability
+        // is the backend's. A local one becomes the object by rename, so it must be on disk.
+        if !self.is_remote() {
+            fsutil::sync_file(&file, temp)?;
+        }
         Ok((hash, size))
     }
 
@@ -630,7 +665,7 @@ impl Store {
             return match expected_size {
                 Some(size) => {
                     let entry = self.remote_cached(r, id, kind.as_str(), size, true)?;
-                    remote_ops::read_entry(&entry)
+                    entry.read_all()
                 }
                 None => self.remote_get_unsized(r, id, kind, limit),
             };

@@ -115,7 +115,12 @@ impl Store {
             }
             let manifest = self.manifest(&id);
             if let Ok(m) = &manifest {
-                queue.extend(m.parents.iter().filter(|p| self.contains(p)).copied());
+                // A remote store that cannot answer is an error, never an absent parent.
+                for parent in &m.parents {
+                    if self.has(parent)? {
+                        queue.push(*parent);
+                    }
+                }
             }
             visit(id, manifest)?;
         }
@@ -126,7 +131,7 @@ impl Store {
     pub(super) fn ref_names(&self) -> Result<Vec<String>> {
         let mut names = Vec::new();
         if let Some(r) = self.remote_parts() {
-            for meta in r.remote.list("refs")? {
+            for meta in self.remote_list(r, "refs")? {
                 if let Some(name) = meta.key.strip_prefix("refs/") {
                     names.push(name.to_string());
                 }

@@ -37,8 +37,8 @@ fn parse_object_key(key: &str) -> Option<ObjectId> {
 
 impl Store {
     fn remote_objects(&self, r: &RemoteParts) -> Result<Vec<Listed>> {
-        Ok(r.remote
-            .list("objects")?
+        Ok(self
+            .remote_list(r, "objects")?
             .into_iter()
             .map(|m| Listed {
                 id: parse_object_key(&m.key),

@@ -39,12 +39,14 @@ pub(crate) fn stored_bound(encoding: Encoding, raw_size: u64) -> u64 {
 }
 
 impl Store {
-    /// Connects to the store at `url`; with `create`, writes its configuration when absent.
+    /// Connects to the store at `url`; with `create`, writes its configuration when absent (and
+    /// with `exact`, refuses an existing store of another encoding). `None`: no store there.
     pub(super) fn open_remote(
         url: &url::Url,
         options: &StoreOptions,
         create: Option<Encoding>,
-    ) -> Result<Store> {
+        exact: bool,
+    ) -> Result<Option<Store>> {
         let remote = connect(url, &options.settings)?;
         let cache_dir = options.resolved_cache_dir()?;
         let cache = Cache::open(&cache_dir, options.cache_limit)?;
@@ -79,13 +81,10 @@ impl Store {
             }
         }
         let Some((bytes, _)) = config else {
-            return Err(Error::InvalidStore {
-                path: PathBuf::from(remote.location()),
-                reason: format!("{CONFIG_FILE} not found (create the store first, e.g. by a push)"),
-            });
+            return Ok(None);
         };
         let encoding = parse_config(&bytes, &origin)?;
-        if let Some(asked) = create.filter(|&e| e != encoding) {
+        if let Some(asked) = create.filter(|&e| exact && e != encoding) {
             return Err(Error::InvalidStore {
                 path: PathBuf::from(remote.location()),
                 reason: format!(
@@ -95,15 +94,29 @@ impl Store {
                 ),
             });
         }
-        Ok(Store {
+        Ok(Some(Store {
             root,
             encoding,
             remote: Some(Arc::new(RemoteParts { remote, cache })),
-        })
+        }))
     }
 
     pub(super) fn remote_parts(&self) -> Option<&RemoteParts> {
         self.remote.as_deref()
+    }
+
+    /// Lists keys under `prefix`; a plain HTTP server has no listing, which is said plainly.
+    pub(super) fn remote_list(&self, r: &RemoteParts, prefix: &str) -> Result<Vec<Meta>> {
+        if r.remote.backend.read_only() {
+            return Err(Error::Unsupported {
+                store: r.remote.location().into(),
+                op: "list keys",
+                reason: format!(
+                    "an http(s):// server has no listing of {prefix}/: name the refs (e.g. `info URL REF`, `clone URL DIR REF`)"
+                ),
+            });
+        }
+        r.remote.list(prefix)
     }
 
     fn writable(&self, r: &RemoteParts, op: &'static str) -> Result<()> {
@@ -186,15 +199,9 @@ impl Store {
         kind: ObjectKind,
         limit: u64,
     ) -> Result<Vec<u8>> {
-        if let Some(hit) = r.cache.get_unsized(id, limit)? {
-            return read_entry(&hit);
-        }
-        let bytes = retried(|| self.download_unsized(r, id, kind, limit))?;
-        r.cache.get_or_fetch(id, bytes.len() as u64, false, |w| {
-            w.write_all(&bytes)
-                .map_err(|e| Error::io("<cache entry>", e))
-        })?;
-        Ok(bytes)
+        r.cache.get_or_fetch_small(id, limit, || {
+            retried(|| self.download_unsized(r, id, kind, limit))
+        })
     }
 
     /// Downloads a small object whole, bounded by `limit`, and checks its hash.
@@ -243,10 +250,6 @@ impl Store {
                 actual: actual.to_hex(),
             });
         }
-        r.cache.get_or_fetch(id, bytes.len() as u64, false, |w| {
-            w.write_all(&bytes)
-                .map_err(|e| Error::io("<cache entry>", e))
-        })?;
         Ok(bytes)
     }
 
@@ -302,21 +305,26 @@ impl Store {
         Ok(r.remote.head(&object_key(id))?.is_some())
     }
 
-    /// Uploads a complete temp object file unless the remote already holds the object, then
-    /// checks that the remote holds exactly the bytes sent. Returns the bytes sent (0 when the
-    /// object was already there).
+    /// Uploads a complete temp object file unless the remote already holds the object (asked
+    /// only with `ask_first`), then checks that the remote holds exactly the bytes sent.
+    /// Returns the bytes sent (0 when the object was already there).
     pub(super) fn remote_publish(
         &self,
         r: &RemoteParts,
         temp: &Path,
         id: &ObjectId,
+        ask_first: bool,
     ) -> Result<u64> {
         self.writable(r, "write objects")?;
         let key = object_key(id);
         let size = std::fs::metadata(temp)
             .map_err(|e| Error::io(temp, e))?
             .len();
-        if let Some(m) = r.remote.head(&key)? {
+        if let Some(m) = ask_first
+            .then(|| r.remote.head(&key))
+            .transpose()?
+            .flatten()
+        {
             // The same key always holds the same bytes; a wrong size is a damaged copy.
             if m.size == size || self.encoding == Encoding::Zstd {
                 return Ok(0);
@@ -356,7 +364,7 @@ impl Store {
 
     pub(super) fn remote_refs(&self, r: &RemoteParts) -> Result<Vec<(String, VersionId)>> {
         let mut out = Vec::new();
-        for meta in r.remote.list("refs")? {
+        for meta in self.remote_list(r, "refs")? {
             let Some(name) = meta.key.strip_prefix("refs/") else {
                 continue;
             };
@@ -448,25 +456,6 @@ impl Store {
             found: "a value that kept changing (16 attempts)".into(),
         })
     }
-}
-
-/// Reads a pinned cache entry whole.
-pub(super) fn read_entry(entry: &CachedObject) -> Result<Vec<u8>> {
-    use std::io::Read;
-    let mut out = fsutil::FallibleVec::with_capacity(entry.len() as usize)
-        .map_err(|e| Error::io(entry.path(), e))?;
-    // The handle pinning the entry may be write-only (a fresh fetch): read through the path,
-    // which the pin keeps naming this entry.
-    let file = std::fs::File::open(entry.path()).map_err(|e| Error::io(entry.path(), e))?;
-    std::io::copy(&mut file.take(entry.len()), &mut out).map_err(|e| Error::io(entry.path(), e))?;
-    let bytes = out.into_inner();
-    if bytes.len() as u64 != entry.len() {
-        return Err(Error::io(
-            entry.path(),
-            std::io::Error::new(std::io::ErrorKind::UnexpectedEof, "cache entry shrank"),
-        ));
-    }
-    Ok(bytes)
 }
 
 /// Passes at most `left` bytes on to `out` and refuses more (a decompression bound).

@@ -62,6 +62,8 @@ pub struct FaultProxy {
     pub requests: Arc<AtomicU64>,
     pub matched: Arc<AtomicU64>,
     pub faults: Arc<AtomicU64>,
+    /// `METHOD /path` of every request, in arrival order.
+    pub log: Arc<Mutex<Vec<String>>>,
     stop: Arc<AtomicBool>,
 }
 
@@ -76,6 +78,7 @@ impl FaultProxy {
             requests: Arc::default(),
             matched: Arc::default(),
             faults: Arc::default(),
+            log: Arc::default(),
             stop: Arc::default(),
         };
         let upstream = upstream.trim_start_matches("http://").to_string();
@@ -84,7 +87,11 @@ impl FaultProxy {
             proxy.requests.clone(),
             proxy.stop.clone(),
         );
-        let counters = (proxy.matched.clone(), proxy.faults.clone());
+        let counters = (
+            proxy.matched.clone(),
+            proxy.faults.clone(),
+            proxy.log.clone(),
+        );
         std::thread::spawn(move || {
             for client in listener.incoming() {
                 if stop.load(Ordering::Relaxed) {
@@ -94,7 +101,14 @@ impl FaultProxy {
                 requests.fetch_add(1, Ordering::Relaxed);
                 let (plan, counters, upstream) = (plan.clone(), counters.clone(), upstream.clone());
                 std::thread::spawn(move || {
-                    let _ = serve(client, &upstream, &plan, &counters.0, &counters.1);
+                    let _ = serve(
+                        client,
+                        &upstream,
+                        &plan,
+                        &counters.0,
+                        &counters.1,
+                        &counters.2,
+                    );
                 });
             }
         });
@@ -174,13 +188,19 @@ fn serve(
     plan: &Mutex<Plan>,
     matched: &AtomicU64,
     faults: &AtomicU64,
+    log: &Mutex<Vec<String>>,
 ) -> std::io::Result<()> {
     let (head, body) = read_request(&mut client)?;
-    let method = String::from_utf8_lossy(&head)
-        .split_whitespace()
+    let line = String::from_utf8_lossy(&head)
+        .lines()
         .next()
         .unwrap_or("")
         .to_string();
+    let mut words = line.split_whitespace();
+    let method = words.next().unwrap_or("").to_string();
+    log.lock()
+        .unwrap()
+        .push(format!("{method} {}", words.next().unwrap_or("")));
     // The plan in force when the request arrived; numbering counts matching requests only.
     let plan = *plan.lock().unwrap();
     let fault = plan

@@ -39,6 +39,16 @@ fn wait_for_port(port: u16, what: &str, child: &mut Child) {
 /// Runs `program args…` so that it dies with the test process: a shell waits on its stdin
 /// (held by the returned child) and kills the server when the pipe closes.
 fn spawn_tied(program: &str, args: &[&str]) -> Child {
+    let found = if program.contains('/') {
+        Path::new(program).is_file()
+    } else {
+        std::env::var_os("PATH")
+            .is_some_and(|p| std::env::split_paths(&p).any(|d| d.join(program).is_file()))
+    };
+    assert!(
+        found,
+        "{program} not found: .ci/run installs it (or set its POREPATCH_* variable)"
+    );
     let quoted: Vec<String> = std::iter::once(program)
         .chain(args.iter().copied())
         .map(|a| format!("'{}'", a.replace('\'', "'\\''")))
@@ -162,6 +172,123 @@ pub fn s3_options(cache: &Path) -> StoreOptions {
         .fold(StoreOptions::default().cache_dir(cache), |o, (k, v)| {
             o.setting(k, v)
         })
+}
+
+/// Store options reaching the test S3 server through `endpoint` (a proxy in front of it).
+pub fn s3_options_via(endpoint: &str, cache: &Path) -> StoreOptions {
+    s3_settings()
+        .into_iter()
+        .filter(|(k, _)| k != "endpoint")
+        .fold(StoreOptions::default().cache_dir(cache), |o, (k, v)| {
+            o.setting(k, v)
+        })
+        .setting("endpoint", endpoint)
+}
+
+/// A new zstd store at `s3://<fresh bucket>/pp` (cache under `cache`): its URL and the store.
+pub fn new_s3_store(tag: &str, cache: &Path) -> (String, porepatch::Store) {
+    let url = format!("s3://{}/pp", new_bucket(tag));
+    let store = porepatch::Store::create_with(&url, porepatch::Encoding::Zstd, &s3_options(cache))
+        .expect("create the S3 store");
+    (url, store)
+}
+
+/// The Azurite (Azure Blob emulator) program: `$POREPATCH_AZURITE`, the CI venv's, else
+/// `PATH`'s `azurite-blob`.
+fn azurite_program() -> String {
+    if let Ok(p) = std::env::var("POREPATCH_AZURITE") {
+        return p;
+    }
+    let venv = repo_root().join(".venv/azurite/node_modules/.bin/azurite-blob");
+    if venv.is_file() {
+        return venv.display().to_string();
+    }
+    "azurite-blob".into()
+}
+
+/// Azurite's blob endpoint (the account URL's base). `object_store`'s emulator mode reads it
+/// from `AZURITE_BLOB_STORAGE_URL` (exported by `.ci/run`); when unset, Azurite is started here
+/// on its default port, 10000, which is where that mode then looks.
+pub fn azurite_url() -> &'static str {
+    static SERVER: OnceLock<S3Server> = OnceLock::new();
+    &SERVER
+        .get_or_init(|| {
+            if let Ok(endpoint) = std::env::var("AZURITE_BLOB_STORAGE_URL") {
+                return S3Server {
+                    endpoint,
+                    _child: None,
+                };
+            }
+            let data =
+                std::env::temp_dir().join(format!("porepatch-azurite-{}", std::process::id()));
+            let data = data.display().to_string();
+            let mut child = spawn_tied(
+                &azurite_program(),
+                &[
+                    "--blobHost",
+                    "127.0.0.1",
+                    "--blobPort",
+                    "10000",
+                    "--location",
+                    &data,
+                    "--skipApiVersionCheck",
+                    "--silent",
+                ],
+            );
+            wait_for_port(10000, "azurite-blob", &mut child);
+            S3Server {
+                endpoint: "http://127.0.0.1:10000".into(),
+                _child: Some(std::sync::Mutex::new(child)),
+            }
+        })
+        .endpoint
+}
+
+/// Creates a container on Azurite (a SharedKey-signed request with the emulator's published
+/// development key, signed by Python's standard library); returns its name.
+pub fn new_container(tag: &str) -> String {
+    static N: AtomicU64 = AtomicU64::new(0);
+    let name = format!(
+        "pp-{tag}-{}-{}",
+        std::process::id(),
+        N.fetch_add(1, Ordering::Relaxed)
+    );
+    let status = Command::new("python3")
+        .args(["-c", CREATE_CONTAINER, azurite_url(), &name])
+        .status()
+        .expect("run python3");
+    assert!(
+        status.success(),
+        "create container {name} on {}",
+        azurite_url()
+    );
+    name
+}
+
+const CREATE_CONTAINER: &str = r#"
+import base64, hashlib, hmac, sys, urllib.parse, urllib.request
+from email.utils import formatdate
+base, container = sys.argv[1].rstrip("/"), sys.argv[2]
+account = "devstoreaccount1"
+key = base64.b64decode("Eby8vdM02xNOcqFlqUwJPLlmEtlCDXJ1OUzFT50uSRZ6IFsuFq2UVErCz4I6tq/K1SZFPTOtr/KBHBeksoGMGw==")
+date, version, ctype = formatdate(usegmt=True), "2021-08-06", "application/octet-stream"
+path = "/" + account + "/" + container
+to_sign = "PUT" + "\n" * 5 + ctype + "\n" * 7 + "x-ms-date:" + date + "\nx-ms-version:" + version + "\n/" + account + path + "\nrestype:container"
+sig = base64.b64encode(hmac.new(key, to_sign.encode(), hashlib.sha256).digest()).decode()
+req = urllib.request.Request(base + path + "?restype=container", method="PUT", data=b"", headers={
+    "Content-Type": ctype, "x-ms-date": date, "x-ms-version": version,
+    "Authorization": "SharedKey " + account + ":" + sig})
+assert urllib.request.urlopen(req, timeout=30).status == 201
+"#;
+
+/// Store options for Azurite (emulator mode: the development account and key) with a cache.
+pub fn azure_options(cache: &Path) -> StoreOptions {
+    azurite_url();
+    StoreOptions::default()
+        .cache_dir(cache)
+        .setting("use_emulator", "true")
+        .setting("retries", "2")
+        .setting("retry_timeout_s", "20")
 }
 
 /// A static file server (Python's `http.server`) over `dir`; stops when dropped.

@@ -370,7 +370,7 @@ fn run(cli: Cli) -> porepatch::Result<ExitCode> {
                 "\nwrote {} patches in {:.1} s; store at {} (ref {reference}); index {} bytes ({:.1} B/patch)",
                 ds.len(),
                 start.elapsed().as_secs_f64(),
-                std::fs::canonicalize(store.root()).unwrap_or_else(|_| store.root().to_path_buf()).display(),
+                if store.is_remote() { store.location() } else { std::fs::canonicalize(store.root()).unwrap_or_else(|_| store.root().to_path_buf()).display().to_string() },
                 ds.index_bytes(),
                 ds.index_bytes() as f64 / ds.len().max(1) as f64
             );

@@ -28,25 +28,12 @@ pub fn create(location: impl AsRef<Path>, encoding: Encoding) -> porepatch::Resu
     Store::create_with(location, encoding, options())
 }
 
-/// Opens a store, creating it when absent: raw for a directory (readers map it in place),
-/// zstd for a remote store (objects cross the network compressed).
+/// Opens a store, creating it when absent (raw for a directory, zstd for a remote store).
 pub fn open_or_create(location: impl AsRef<Path>) -> porepatch::Result<Store> {
-    let location = location.as_ref();
-    let remote = matches!(
-        porepatch::store::Location::from_path(location)?,
-        porepatch::store::Location::Remote(_)
-    );
-    if remote {
-        return match open(location) {
-            Err(porepatch::Error::InvalidStore { reason, .. }) if reason.contains("not found") => {
-                create(location, Encoding::Zstd)
-            }
-            other => other,
-        };
-    }
-    if location.join("porepatch-store.json").exists() {
-        open(location)
-    } else {
-        create(location, Encoding::Raw)
-    }
+    Store::open_or_create_with(location, options())
+}
+
+/// Opens a store, or `None` when there is none at `location`.
+pub fn open_if_exists(location: impl AsRef<Path>) -> porepatch::Result<Option<Store>> {
+    Store::open_if_exists(location, options())
 }

@@ -60,17 +60,14 @@ fn options(dry_run: bool, force: bool, jobs: Option<usize>) -> TransferOptions {
 /// Runs `push` or `pull`.
 pub fn run_transfer(a: &TransferArgs) -> Result<()> {
     let src = stores::open(&a.src)?;
-    let dst = match stores::open(&a.dst) {
-        Ok(store) => store,
+    let dst = match stores::open_if_exists(&a.dst)? {
+        Some(store) => store,
         // A dry run creates nothing: an absent destination is an empty one.
-        Err(porepatch::Error::InvalidStore { reason, .. })
-            if a.dry_run && reason.contains("not found") =>
-        {
+        None if a.dry_run => {
             let empty = format!("memory://porepatch-dry-run-{}", std::process::id());
             porepatch::Store::create(empty, porepatch::Encoding::Zstd)?
         }
-        Err(_) if !a.dry_run => stores::open_or_create(&a.dst)?,
-        Err(e) => return Err(e),
+        None => stores::open_or_create(&a.dst)?,
     };
     let bar = progress::Bar::bytes();
     let report = transfer(

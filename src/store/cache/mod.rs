@@ -77,6 +77,23 @@ impl CachedObject {
     pub fn file(&self) -> &File {
         &self.file
     }
+
+    /// The entry's bytes, read whole (for small objects).
+    pub fn read_all(&self) -> Result<Vec<u8>> {
+        use std::io::Read;
+        let mut out = fsutil::FallibleVec::with_capacity(self.len as usize)
+            .map_err(|e| Error::io(&self.path, e))?;
+        // The handle pinning the entry may be write-only (a fresh fetch): read through the
+        // path, which the pin keeps naming this entry.
+        let file = File::open(&self.path).map_err(|e| Error::io(&self.path, e))?;
+        io::copy(&mut file.take(self.len), &mut out).map_err(|e| Error::io(&self.path, e))?;
+        let bytes = out.into_inner();
+        if bytes.len() as u64 != self.len {
+            let e = io::Error::new(io::ErrorKind::UnexpectedEof, "cache entry shrank");
+            return Err(Error::io(&self.path, e));
+        }
+        Ok(bytes)
+    }
 }
 
 impl Cache {
@@ -177,9 +194,7 @@ impl Cache {
         if let Some(hit) = self.get(id, size, verify)? {
             return Ok(hit);
         }
-        let lock_path = self.dir.join("locks").join(format!("{}.lock", id.to_hex()));
-        let lock = lock_file(&lock_path)?;
-        lock.lock().map_err(|e| Error::io(&lock_path, e))?;
+        let lock = self.fetch_lock(id)?;
         // Whoever held the lock before may have fetched it.
         if let Some(hit) = self.get(id, size, false)? {
             return Ok(hit);
@@ -188,6 +203,47 @@ impl Cache {
         drop(lock);
         self.evict_above_limit()?;
         Ok(entry)
+    }
+
+    /// The bytes of a small object whose size nobody declared (a manifest), at most `limit`:
+    /// from its entry, or from `fetch`, whose bytes are verified against `id` before they
+    /// become an entry. At most one fetch of an object runs at a time across processes.
+    pub fn get_or_fetch_small(
+        &self,
+        id: &ObjectId,
+        limit: u64,
+        fetch: impl FnOnce() -> Result<Vec<u8>>,
+    ) -> Result<Vec<u8>> {
+        if let Some(hit) = self.get_unsized(id, limit)? {
+            return hit.read_all();
+        }
+        let lock = self.fetch_lock(id)?;
+        if let Some(hit) = self.get_unsized(id, limit)? {
+            return hit.read_all();
+        }
+        let bytes = fetch()?;
+        if bytes.len() as u64 > limit {
+            return Err(Error::LimitExceeded {
+                what: format!("object {id} fetched into {}", self.dir.display()),
+                value: bytes.len() as u64,
+                limit,
+            });
+        }
+        self.fetch_entry(id, bytes.len() as u64, |w| {
+            w.write_all(&bytes)
+                .map_err(|e| Error::io(self.dir.join("tmp"), e))
+        })?;
+        drop(lock);
+        self.evict_above_limit()?;
+        Ok(bytes)
+    }
+
+    /// Takes the exclusive fetch lock of object `id` (waiting for another fetcher).
+    fn fetch_lock(&self, id: &ObjectId) -> Result<File> {
+        let lock_path = self.dir.join("locks").join(format!("{}.lock", id.to_hex()));
+        let lock = lock_file(&lock_path)?;
+        lock.lock().map_err(|e| Error::io(&lock_path, e))?;
+        Ok(lock)
     }
 
     /// Fetches into a temp file, verifies, pins, then renames into place.

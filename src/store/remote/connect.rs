@@ -17,6 +17,7 @@ struct Tuning {
     retries: usize,
     retry_timeout: Duration,
     concurrency: usize,
+    part_bytes: usize,
 }
 
 /// In-process `memory://NAME` stores: one per name for the life of the process, so that opening
@@ -46,6 +47,7 @@ fn tuning(
         retries: 5,
         retry_timeout: Duration::from_secs(60),
         concurrency: 8,
+        part_bytes: super::DEFAULT_PART_BYTES,
     };
     let mut rest = Vec::new();
     for (key, value) in settings {
@@ -61,6 +63,12 @@ fn tuning(
                 tuning.concurrency = match number()? {
                     n @ 1..=256 => n as usize,
                     _ => return Err(setting_error(url, key, value, "must be 1..=256")),
+                }
+            }
+            "part_size" => {
+                tuning.part_bytes = match crate::store::parse_bytes(value) {
+                    Ok(n) if (super::MIN_PART_BYTES as u64..=(1 << 30)).contains(&n) => n as usize,
+                    _ => return Err(setting_error(url, key, value, "a byte size from 5m to 1g")),
                 }
             }
             _ => rest.push((key.to_ascii_lowercase(), value.clone())),
@@ -178,6 +186,7 @@ pub(crate) fn connect(url: &url::Url, settings: &[(String, String)]) -> Result<R
         location: url.as_str().trim_end_matches('/').to_string(),
         backend,
         concurrency: tuning.concurrency,
+        part_bytes: tuning.part_bytes,
         requests: Default::default(),
     })
 }

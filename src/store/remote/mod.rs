@@ -18,8 +18,11 @@ pub(crate) use connect::connect;
 
 use crate::error::{Error, Result};
 
-/// Objects above this size are uploaded in parts (all parts but the last this size).
-pub(crate) const PART_BYTES: usize = 8 << 20;
+/// Objects above the part size are uploaded in parts of this size (all but the last); smaller
+/// ones in one request. S3 allows 10,000 parts (156 GiB at this size) and no part under 5 MiB.
+pub(crate) const DEFAULT_PART_BYTES: usize = 16 << 20;
+/// The smallest part S3 accepts.
+pub(crate) const MIN_PART_BYTES: usize = 5 << 20;
 /// Parts of one object in flight at once.
 const PARTS_IN_FLIGHT: usize = 4;
 
@@ -85,6 +88,8 @@ pub(crate) struct Remote {
     pub(crate) backend: Backend,
     /// Objects transferred in parallel by push and pull.
     pub(crate) concurrency: usize,
+    /// Multipart part size (bytes); objects up to this size go in one request.
+    pub(crate) part_bytes: usize,
     /// Requests made (each call to the backend, before its own retries).
     pub(crate) requests: AtomicU64,
 }
@@ -281,13 +286,13 @@ impl Remote {
         }
     }
 
-    /// Uploads the file at `path` (`size` bytes) to `rel`: one request up to [`PART_BYTES`],
+    /// Uploads the file at `path` (`size` bytes) to `rel`: one request up to the part size,
     /// else a multipart upload (aborted on failure, so no parts linger). Content-addressed keys
     /// make an unconditional write safe: the same key always gets the same bytes.
     pub(crate) fn upload_file(&self, rel: &str, path: &Path, size: u64) -> Result<()> {
         let key = self.key(rel);
         let io = |e| Error::io(path, e);
-        if size <= PART_BYTES as u64 {
+        if size <= self.part_bytes as u64 {
             let bytes = std::fs::read(path).map_err(io)?;
             return match self.block_on(self.store.put(&key, PutPayload::from(bytes)))? {
                 Ok(_) => Ok(()),
@@ -300,10 +305,11 @@ impl Remote {
                 .put_multipart(&key)
                 .await
                 .map_err(|e| self.error("start multipart upload", rel, e))?;
-            let mut writer = object_store::WriteMultipart::new_with_chunk_size(upload, PART_BYTES);
+            let mut writer =
+                object_store::WriteMultipart::new_with_chunk_size(upload, self.part_bytes);
             let result: Result<()> = async {
                 let mut file = std::fs::File::open(path).map_err(io)?;
-                let mut buf = vec![0u8; PART_BYTES];
+                let mut buf = vec![0u8; self.part_bytes];
                 loop {
                     let n = read_full(&mut file, &mut buf).map_err(io)?;
                     if n == 0 {
