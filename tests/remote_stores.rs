@@ -27,6 +27,11 @@ fn local_version(dir: &Path, seed: u64) -> (Store, VersionId) {
     (store, id)
 }
 
+/// Transfers every ref of `src` to `dst` with the default options.
+fn push_all(src: &Store, dst: &Store) -> porepatch::store::transfer::TransferReport {
+    transfer(src, dst, &[], &TransferOptions::default(), &NoProgress).unwrap()
+}
+
 fn memory(name: &str, cache: &Path, limit: Option<u64>) -> Store {
     let options = StoreOptions::default().cache_dir(cache).cache_limit(limit);
     Store::create_with(format!("memory://{name}"), Encoding::Zstd, &options).unwrap()
@@ -78,14 +83,7 @@ fn push_read_and_pull_through_memory() {
     );
 
     // An unchanged version sends nothing.
-    let again = transfer(
-        &local,
-        &remote,
-        &[],
-        &TransferOptions::default(),
-        &NoProgress,
-    )
-    .unwrap();
+    let again = push_all(&local, &remote);
     assert_eq!((again.objects_sent, again.bytes_sent), (0, 0));
     assert!(!again.refs[0].moved);
 
@@ -132,14 +130,7 @@ fn dry_run_sends_nothing_and_says_what_it_would() {
     assert!(plan.dry_run && plan.refs[0].moved);
     assert_eq!(remote.read_ref("main").unwrap(), None);
     assert_eq!(remote.refs().unwrap(), vec![]);
-    let real = transfer(
-        &local,
-        &remote,
-        &[],
-        &TransferOptions::default(),
-        &NoProgress,
-    )
-    .unwrap();
+    let real = push_all(&local, &remote);
     assert_eq!(
         (plan.objects_sent, plan.bytes_sent),
         (real.objects_sent, real.bytes_sent)
@@ -153,7 +144,7 @@ fn a_push_that_is_not_a_fast_forward_needs_force() {
     let (a, _) = local_version(&dir.path().join("a"), 3);
     let (b, b_id) = local_version(&dir.path().join("b"), 4);
     let remote = memory("fast-forward", &dir.path().join("cache"), None);
-    transfer(&a, &remote, &[], &TransferOptions::default(), &NoProgress).unwrap();
+    push_all(&a, &remote);
     let err = transfer(&b, &remote, &[], &TransferOptions::default(), &NoProgress).unwrap_err();
     assert!(matches!(err, Error::RefConflict { .. }), "{err}");
     assert!(err.to_string().contains("fast-forward"), "{err}");
@@ -173,14 +164,7 @@ fn a_cache_smaller_than_a_shard_is_refused_and_a_small_one_still_serves() {
     let dir = tempfile::tempdir().unwrap();
     let (local, _) = local_version(&dir.path().join("local"), 5);
     let remote = memory("small-cache", &dir.path().join("cache"), None);
-    transfer(
-        &local,
-        &remote,
-        &[],
-        &TransferOptions::default(),
-        &NoProgress,
-    )
-    .unwrap();
+    push_all(&local, &remote);
     let largest = Dataset::open(&local, "main")
         .unwrap()
         .manifest()
@@ -283,23 +267,9 @@ fn publish_clone_gc_and_conflicts(url: &str, options: &dyn Fn(&Path) -> StoreOpt
     let store =
         Store::create_with(url, Encoding::Zstd, &options(&dir.path().join("cache"))).unwrap();
 
-    let first = transfer(
-        &local,
-        &store,
-        &[],
-        &TransferOptions::default(),
-        &NoProgress,
-    )
-    .unwrap();
+    let first = push_all(&local, &store);
     assert_eq!(first.objects_sent, first.objects_needed);
-    let second = transfer(
-        &local,
-        &store,
-        &[],
-        &TransferOptions::default(),
-        &NoProgress,
-    )
-    .unwrap();
+    let second = push_all(&local, &store);
     assert_eq!((second.objects_sent, second.bytes_sent), (0, 0));
 
     // A second handle (another machine) reads and verifies it.
@@ -425,7 +395,7 @@ fn processes_share_one_cache_and_download_each_object_once() {
     let (local, _) = local_version(&dir.path().join("local"), 8);
     let want = ObjectId::of(&all_patches(&Dataset::open(&local, "main").unwrap())).to_hex();
     let (url, s3) = remote_common::new_s3_store("shared", &dir.path().join("w"));
-    let pushed = transfer(&local, &s3, &[], &TransferOptions::default(), &NoProgress).unwrap();
+    let pushed = push_all(&local, &s3);
 
     // Four processes start at once on one cache directory, behind a proxy that logs requests.
     let proxy = FaultProxy::start(remote_common::s3_endpoint(), Plan::none());

@@ -62,6 +62,10 @@ pub const MAX_MANIFEST_BYTES: u64 = 64 << 20;
 /// Largest table a reader loads into memory (4 GiB: about 50 million points-table rows).
 pub const MAX_TABLE_BYTES: u64 = 4 << 30;
 const CONFIG_FILE: &str = "porepatch-store.json";
+/// The zstd level objects are written at. Patches are camera noise over skin texture, which
+/// compresses little at any level: on 32 MiB of patches level 1 takes a quarter of level 3's
+/// time for 3 % more bytes, and the encoder is what bounds a push.
+const ZSTD_LEVEL: i32 = 1;
 /// Bytes of the store configuration read at most (it is about 50).
 const MAX_CONFIG_BYTES: usize = 4096;
 
@@ -489,7 +493,7 @@ impl Store {
                 )
             }
             Encoding::Zstd => {
-                let encoder = zstd::Encoder::new(buffered, 3).map_err(io)?;
+                let encoder = zstd::Encoder::new(buffered, ZSTD_LEVEL).map_err(io)?;
                 let mut w = fsutil::HashingWriter::new(encoder);
                 write(&mut w)?;
                 let (encoder, hash, size) = w.finish();

@@ -75,16 +75,16 @@ fn repo_root() -> PathBuf {
     }
 }
 
-/// The `moto_server` executable: `$POREPATCH_MOTO_SERVER`, the CI venv's, else `PATH`'s.
-fn moto_program() -> String {
-    if let Ok(p) = std::env::var("POREPATCH_MOTO_SERVER") {
+/// A server program: `$env`, the CI venv's copy at `venv_path`, else `name` on `PATH`.
+fn program(env: &str, venv_path: &str, name: &str) -> String {
+    if let Ok(p) = std::env::var(env) {
         return p;
     }
-    let venv = repo_root().join(".venv/bin/moto_server");
+    let venv = repo_root().join(venv_path);
     if venv.is_file() {
         return venv.display().to_string();
     }
-    "moto_server".into()
+    name.into()
 }
 
 struct S3Server {
@@ -104,7 +104,11 @@ pub fn s3_endpoint() -> &'static str {
                 };
             }
             let port = free_port();
-            let program = moto_program();
+            let program = program(
+                "POREPATCH_MOTO_SERVER",
+                ".venv/bin/moto_server",
+                "moto_server",
+            );
             let mut child = spawn_tied(&program, &["-H", "127.0.0.1", "-p", &port.to_string()]);
             wait_for_port(port, "moto_server", &mut child);
             S3Server {
@@ -193,19 +197,6 @@ pub fn new_s3_store(tag: &str, cache: &Path) -> (String, porepatch::Store) {
     (url, store)
 }
 
-/// The Azurite (Azure Blob emulator) program: `$POREPATCH_AZURITE`, the CI venv's, else
-/// `PATH`'s `azurite-blob`.
-fn azurite_program() -> String {
-    if let Ok(p) = std::env::var("POREPATCH_AZURITE") {
-        return p;
-    }
-    let venv = repo_root().join(".venv/azurite/node_modules/.bin/azurite-blob");
-    if venv.is_file() {
-        return venv.display().to_string();
-    }
-    "azurite-blob".into()
-}
-
 /// Azurite's blob endpoint (the account URL's base). `object_store`'s emulator mode reads it
 /// from `AZURITE_BLOB_STORAGE_URL` (exported by `.ci/run`); when unset, Azurite is started here
 /// on its default port, 10000, which is where that mode then looks.
@@ -223,7 +214,11 @@ pub fn azurite_url() -> &'static str {
                 std::env::temp_dir().join(format!("porepatch-azurite-{}", std::process::id()));
             let data = data.display().to_string();
             let mut child = spawn_tied(
-                &azurite_program(),
+                &program(
+                    "POREPATCH_AZURITE",
+                    ".venv/azurite/node_modules/.bin/azurite-blob",
+                    "azurite-blob",
+                ),
                 &[
                     "--blobHost",
                     "127.0.0.1",

@@ -3,9 +3,9 @@
 //! synchronous. Keys are relative to the store's prefix (`objects/ab/cd…`, `refs/main`, …).
 
 mod connect;
+mod upload;
 
 use std::io::Write;
-use std::path::Path;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 
@@ -23,8 +23,6 @@ use crate::error::{Error, Result};
 pub(crate) const DEFAULT_PART_BYTES: usize = 16 << 20;
 /// The smallest part S3 accepts.
 pub(crate) const MIN_PART_BYTES: usize = 5 << 20;
-/// Parts of one object in flight at once.
-const PARTS_IN_FLIGHT: usize = 4;
 
 /// Attempts of an operation whose response body can be cut after its headers arrived (the
 /// backend retries failed requests, not bodies cut mid-stream): it is run again from the start
@@ -286,58 +284,6 @@ impl Remote {
         }
     }
 
-    /// Uploads the file at `path` (`size` bytes) to `rel`: one request up to the part size,
-    /// else a multipart upload (aborted on failure, so no parts linger). Content-addressed keys
-    /// make an unconditional write safe: the same key always gets the same bytes.
-    pub(crate) fn upload_file(&self, rel: &str, path: &Path, size: u64) -> Result<()> {
-        let key = self.key(rel);
-        let io = |e| Error::io(path, e);
-        if size <= self.part_bytes as u64 {
-            let bytes = std::fs::read(path).map_err(io)?;
-            return match self.block_on(self.store.put(&key, PutPayload::from(bytes)))? {
-                Ok(_) => Ok(()),
-                Err(e) => Err(self.error("put", rel, e)),
-            };
-        }
-        self.block_on(async {
-            let upload = self
-                .store
-                .put_multipart(&key)
-                .await
-                .map_err(|e| self.error("start multipart upload", rel, e))?;
-            let mut writer =
-                object_store::WriteMultipart::new_with_chunk_size(upload, self.part_bytes);
-            let result: Result<()> = async {
-                let mut file = std::fs::File::open(path).map_err(io)?;
-                let mut buf = vec![0u8; self.part_bytes];
-                loop {
-                    let n = read_full(&mut file, &mut buf).map_err(io)?;
-                    if n == 0 {
-                        break;
-                    }
-                    writer
-                        .wait_for_capacity(PARTS_IN_FLIGHT)
-                        .await
-                        .map_err(|e| self.error("upload part", rel, e))?;
-                    writer.write(&buf[..n]);
-                }
-                Ok(())
-            }
-            .await;
-            match result {
-                Ok(()) => writer
-                    .finish()
-                    .await
-                    .map(|_| ())
-                    .map_err(|e| self.error("complete multipart upload", rel, e)),
-                Err(e) => {
-                    let _ = writer.abort().await;
-                    Err(e)
-                }
-            }
-        })?
-    }
-
     /// Every key under `rel_prefix` (relative keys, sizes, versions, times).
     pub(crate) fn list(&self, rel_prefix: &str) -> Result<Vec<Meta>> {
         retried(|| self.list_once(rel_prefix))
@@ -365,17 +311,4 @@ impl Remote {
             Err(e) => Err(self.error("delete", rel, e)),
         }
     }
-}
-
-/// Reads until `buf` is full or the file ends.
-fn read_full(file: &mut std::fs::File, buf: &mut [u8]) -> std::io::Result<usize> {
-    use std::io::Read;
-    let mut n = 0;
-    while n < buf.len() {
-        match file.read(&mut buf[n..])? {
-            0 => break,
-            k => n += k,
-        }
-    }
-    Ok(n)
 }
