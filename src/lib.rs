@@ -17,7 +17,7 @@
 //! ```no_run
 //! use porepatch::{Dataset, Normalize, Store};
 //!
-//! let store = Store::open("demo-store")?;
+//! let store = Store::open("demo-store")?; // or "s3://bucket/prefix": read through a local cache
 //! let ds = Dataset::open(&store, "demo")?;
 //! let label = ds.label_of(0)?;
 //! let views: Vec<u32> = ds.patches_of(label)?.collect(); // one contiguous index range
@@ -33,7 +33,7 @@
 //! | module | what users reach for |
 //! |---|---|
 //! | [`format`](mod@format) | [`Manifest`], [`ObjectId`]/[`VersionId`], shard ([`format::shard`]) and table ([`format::tables`]) codecs, [`format::jcs`] canonical JSON |
-//! | [`store`] | [`Store`] (objects, refs, `verify`, `gc`), [`Encoding`], [`RefExpect`] |
+//! | [`store`] | [`Store`] (objects, refs, `verify`, `gc`) on a directory or a URL (`s3://`, `gs://`, `az://`, `http(s)://`, `memory://`) with [`StoreOptions`] and its verified [`store::Cache`]; [`store::transfer`] (push, pull, clone); [`Encoding`], [`RefExpect`] |
 //! | [`writer`] | [`VersionWriter`], [`CommitOptions`], [`PairSource`], [`SubjectInput`] |
 //! | [`load`] | [`Dataset`], [`OpenOptions`]/[`Residency`], [`View`], [`Normalize`], [`load::verify_store`] |
 //! | [`sample`], [`describe`], [`eval`] | batch samplers; descriptors; FPR95/AUC/AP, mining, [`eval::derive_with_hard_pairs`] |
