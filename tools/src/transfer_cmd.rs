@@ -129,7 +129,7 @@ pub fn print_report(r: &TransferReport, src: &str, dst: &str, as_json: bool) {
         }));
         return;
     }
-    let verb = if r.dry_run { "would send" } else { "sent" };
+    let verb = if r.dry_run { "to send" } else { "sent" };
     for (kind, c) in &r.by_kind {
         println!(
             "{kind:14} {verb} {:>6} ({:>10}), already there {:>6} ({:>10})",
