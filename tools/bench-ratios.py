@@ -146,8 +146,15 @@ def main():
                 note,
             )
         )
-    if any(row["group"] in PAIRS for row in rows):
+    groups_seen = {row["group"] for row in rows}
+    if "open" in groups_seen:
         print("(open: labels/s of Dataset::open and of reading its objects; ratio open/read)")
+    if groups_seen & {"push", "pull"}:
+        print("(push, pull: raw bytes/s of porepatch (mmap column) and of a plain object_store"
+              " copy (ram column))")
+    if "first_epoch" in groups_seen:
+        print("(first_epoch: patches/s through a cold cache from the S3 server (mmap column) and"
+              " from the warm local store (ram column))")
     print("(%s estimate; %s)" % (args.stat, args.dir))
     return 0
 
