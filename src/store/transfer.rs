@@ -172,7 +172,10 @@ pub fn transfer(
     if options.dry_run {
         return Ok(report);
     }
-    progress.stage("transfer (bytes)", report.bytes_sent);
+    progress.stage(
+        &format!("send {} objects", missing.len()),
+        report.bytes_sent,
+    );
     // Manifests last: a version's objects are in place before its manifest is.
     let (manifests, data): (Vec<&Wanted>, Vec<&Wanted>) = missing
         .into_iter()
