@@ -147,6 +147,33 @@ fn parse_config(bytes: &[u8], origin: &Path) -> Result<Encoding> {
     Ok(encoding)
 }
 
+/// Checks bytes read for object `id`: `size` against the declared size (when there is one),
+/// then `actual`, their hash, against the id.
+fn check_content(
+    id: &ObjectId,
+    kind: &str,
+    expected: Option<u64>,
+    size: u64,
+    actual: ObjectId,
+) -> Result<()> {
+    if let Some(e) = expected.filter(|&e| e != size) {
+        return Err(Error::SizeMismatch {
+            id: id.to_hex(),
+            kind: kind.to_string(),
+            expected: e,
+            actual: size,
+        });
+    }
+    if actual != *id {
+        return Err(Error::HashMismatch {
+            id: id.to_hex(),
+            kind: kind.to_string(),
+            actual: actual.to_hex(),
+        });
+    }
+    Ok(())
+}
+
 /// A PorePatch store: a local directory, or a remote object store read through a local cache.
 #[derive(Debug, Clone)]
 pub struct Store {
@@ -581,22 +608,7 @@ impl Store {
                 ),
             });
         }
-        if let Some(e) = expected.filter(|&e| e != copied) {
-            return Err(Error::SizeMismatch {
-                id: id.to_hex(),
-                kind: kind.to_string(),
-                expected: e,
-                actual: copied,
-            });
-        }
-        let actual = ObjectId::from_hash(hash);
-        if actual != *id {
-            return Err(Error::HashMismatch {
-                id: id.to_hex(),
-                kind: kind.to_string(),
-                actual: actual.to_hex(),
-            });
-        }
+        check_content(id, kind, expected, copied, ObjectId::from_hash(hash))?;
         Ok(copied)
     }
 

@@ -83,7 +83,9 @@ impl Store {
                 });
             }
         }
-        progress.stage("verify objects", objects.iter().map(|(_, s)| s).sum());
+        // Sizes come from the server's listing: the sum saturates rather than wraps.
+        let total = objects.iter().fold(0u64, |t, (_, s)| t.saturating_add(*s));
+        progress.stage("verify objects", total);
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(r.remote.concurrency)
             .build()
@@ -155,7 +157,7 @@ impl Store {
                 r.remote.delete(&item.key)?;
             }
             report.removed += 1;
-            report.bytes_freed += item.size;
+            report.bytes_freed = report.bytes_freed.saturating_add(item.size);
         }
         Ok(report)
     }

@@ -7,10 +7,10 @@ use std::sync::Arc;
 
 use super::location::StoreOptions;
 use super::remote::{connect, retried, Meta, Remote, Written, FETCH_ATTEMPTS};
+use super::{check_content, RefExpect, MAX_CONFIG_BYTES};
 use super::{
     config_bytes, fsutil, parse_config, Cache, CachedObject, Encoding, Store, CONFIG_FILE,
 };
-use super::{RefExpect, MAX_CONFIG_BYTES};
 use crate::error::{Error, Result};
 use crate::format::{ObjectId, ObjectKind, VersionId};
 
@@ -212,44 +212,16 @@ impl Store {
         kind: ObjectKind,
         limit: u64,
     ) -> Result<Vec<u8>> {
-        let mut bytes = crate::store::fsutil::FallibleVec::with_capacity(0)
-            .map_err(|e| Error::io("<manifest buffer>", e))?;
-        let key = object_key(id);
-        let mut bounded = Capped {
+        let mut bytes =
+            fsutil::FallibleVec::with_capacity(0).map_err(|e| Error::io("<manifest buffer>", e))?;
+        let mut capped = Capped {
             out: &mut bytes,
             left: limit,
         };
-        let stored_limit = stored_bound(self.encoding, limit);
-        let found = match self.encoding {
-            Encoding::Raw => r.remote.download(&key, stored_limit, &mut bounded)?,
-            Encoding::Zstd => {
-                let mut decoder = zstd::stream::write::Decoder::new(&mut bounded)
-                    .map_err(|e| Error::io("<zstd decoder>", e))?;
-                let found = r.remote.download(&key, stored_limit, &mut decoder)?;
-                decoder.flush().map_err(|e| Error::BadCompression {
-                    id: id.to_hex(),
-                    path: PathBuf::from(format!("{}/{key}", r.remote.location())),
-                    reason: e.to_string(),
-                })?;
-                found
-            }
-        };
-        if found.is_none() {
-            return Err(Error::ObjectMissing {
-                id: id.to_hex(),
-                kind: kind.to_string(),
-                store: PathBuf::from(r.remote.location()),
-            });
-        }
+        self.fetch_raw(r, id, kind.as_str(), limit, &mut capped)?;
         let bytes = bytes.into_inner();
-        let actual = ObjectId::of(&bytes);
-        if actual != *id {
-            return Err(Error::HashMismatch {
-                id: id.to_hex(),
-                kind: kind.to_string(),
-                actual: actual.to_hex(),
-            });
-        }
+        let size = bytes.len() as u64;
+        check_content(id, kind.as_str(), None, size, ObjectId::of(&bytes))?;
         Ok(bytes)
     }
 
@@ -281,22 +253,7 @@ impl Store {
         });
         self.fetch_raw(r, id, kind, bound, &mut hashing)?;
         let (_, hash, size) = hashing.finish();
-        if let Some(e) = expected.filter(|&e| e != size) {
-            return Err(Error::SizeMismatch {
-                id: id.to_hex(),
-                kind: kind.to_string(),
-                expected: e,
-                actual: size,
-            });
-        }
-        let actual = ObjectId::from_hash(hash);
-        if actual != *id {
-            return Err(Error::HashMismatch {
-                id: id.to_hex(),
-                kind: kind.to_string(),
-                actual: actual.to_hex(),
-            });
-        }
+        check_content(id, kind, expected, size, ObjectId::from_hash(hash))?;
         Ok(size)
     }
 

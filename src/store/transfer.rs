@@ -145,18 +145,19 @@ pub fn transfer(
         ..TransferReport::default()
     };
     let mut missing = Vec::new();
+    // Sizes come from manifests another party wrote: sums saturate rather than wrap.
     for (w, here) in wanted.iter().zip(present) {
         let count = report.by_kind.entry(w.kind.to_string()).or_default();
         if here {
             count.present += 1;
-            count.present_bytes += w.raw_size;
+            count.present_bytes = count.present_bytes.saturating_add(w.raw_size);
             report.objects_present += 1;
-            report.bytes_present += w.raw_size;
+            report.bytes_present = report.bytes_present.saturating_add(w.raw_size);
         } else {
             count.sent += 1;
-            count.sent_bytes += w.raw_size;
+            count.sent_bytes = count.sent_bytes.saturating_add(w.raw_size);
             report.objects_sent += 1;
-            report.bytes_sent += w.raw_size;
+            report.bytes_sent = report.bytes_sent.saturating_add(w.raw_size);
             missing.push(w);
         }
     }
