@@ -206,103 +206,120 @@ impl Setup {
     }
 }
 
+/// Runs `setup` (untimed), `run` (timed) and `teardown` (untimed) `iters` times; the time of
+/// the runs (criterion's `iter_custom`).
+fn timed_each<T>(
+    iters: u64,
+    mut setup: impl FnMut() -> T,
+    mut run: impl FnMut(&T),
+    mut teardown: impl FnMut(T),
+) -> Duration {
+    let mut total = Duration::ZERO;
+    for _ in 0..iters {
+        let input = setup();
+        let start = Instant::now();
+        run(&input);
+        total += start.elapsed();
+        teardown(input);
+    }
+    total
+}
+
+/// Gathers every batch of `batches` from `ds`.
+fn read_epoch(ds: &Dataset, batches: &[Vec<u32>], buffer: &mut [u8]) {
+    for batch in batches {
+        ds.gather(batch, &mut buffer[..batch.len() * PATCH_BYTES])
+            .unwrap();
+    }
+}
+
+impl Setup {
+    /// A fresh prefix holding the version, and a store handle on it with its cache at `cache`.
+    fn publish(&self, cache: &str) -> (String, Store) {
+        let prefix = self.fresh_prefix();
+        let options = self.options(&self.dir.join(cache));
+        let store = Store::create_with(self.url(&prefix), Encoding::Zstd, &options).unwrap();
+        transfer(
+            &self.local,
+            &store,
+            &[],
+            &TransferOptions::default(),
+            &NoProgress,
+        )
+        .unwrap();
+        (prefix, store)
+    }
+
+    /// A fresh path under the temp dir.
+    fn fresh_dir(&self, tag: &str) -> PathBuf {
+        self.dir.join(format!("{tag}-{}", self.fresh_prefix()))
+    }
+}
+
 fn push(c: &mut Criterion, s: &Setup) {
     let mut group = c.benchmark_group("push");
     group.sampling_mode(SamplingMode::Flat).sample_size(10);
     group.throughput(Throughput::Bytes(s.raw_bytes));
+    let cache = s.dir.join("push-cache");
     group.bench_function("porepatch", |b| {
         b.iter_custom(|iters| {
-            let mut total = Duration::ZERO;
-            for _ in 0..iters {
-                let prefix = s.fresh_prefix();
-                let dst = Store::create_with(
-                    s.url(&prefix),
-                    Encoding::Zstd,
-                    &s.options(&s.dir.join("push-cache")),
-                )
-                .unwrap();
-                let start = Instant::now();
-                let report = transfer(
-                    &s.local,
-                    &dst,
-                    &[],
-                    &TransferOptions::default(),
-                    &NoProgress,
-                )
-                .unwrap();
-                total += start.elapsed();
-                assert_eq!(report.bytes_sent, s.raw_bytes);
-                s.clear(&prefix);
-            }
-            total
+            timed_each(
+                iters,
+                || {
+                    let prefix = s.fresh_prefix();
+                    let options = s.options(&cache);
+                    let dst = Store::create_with(s.url(&prefix), Encoding::Zstd, &options);
+                    (prefix, dst.unwrap())
+                },
+                |(_, dst)| {
+                    let report =
+                        transfer(&s.local, dst, &[], &TransferOptions::default(), &NoProgress);
+                    assert_eq!(report.unwrap().bytes_sent, s.raw_bytes);
+                },
+                |(prefix, _)| s.clear(&prefix),
+            )
         })
     });
     group.bench_function("object_store", |b| {
         b.iter_custom(|iters| {
-            let mut total = Duration::ZERO;
-            for _ in 0..iters {
-                let prefix = s.fresh_prefix();
-                let start = Instant::now();
-                s.plain_put(&prefix);
-                total += start.elapsed();
-                s.clear(&prefix);
-            }
-            total
+            timed_each(
+                iters,
+                || s.fresh_prefix(),
+                |p| s.plain_put(p),
+                |p| s.clear(&p),
+            )
         })
     });
     group.finish();
 }
 
 fn pull(c: &mut Criterion, s: &Setup) {
-    let prefix = s.fresh_prefix();
-    let src = Store::create_with(
-        s.url(&prefix),
-        Encoding::Zstd,
-        &s.options(&s.dir.join("pull-cache")),
-    )
-    .unwrap();
-    transfer(
-        &s.local,
-        &src,
-        &[],
-        &TransferOptions::default(),
-        &NoProgress,
-    )
-    .unwrap();
+    let (prefix, src) = s.publish("pull-cache");
     let mut group = c.benchmark_group("pull");
     group.sampling_mode(SamplingMode::Flat).sample_size(10);
     group.throughput(Throughput::Bytes(s.raw_bytes));
-    let n = AtomicU64::new(0);
+    let remove = |dir: PathBuf| std::fs::remove_dir_all(dir).unwrap();
     group.bench_function("porepatch", |b| {
         b.iter_custom(|iters| {
-            let mut total = Duration::ZERO;
-            for _ in 0..iters {
-                let out = s
-                    .dir
-                    .join(format!("clone-{}", n.fetch_add(1, Ordering::Relaxed)));
-                let start = Instant::now();
-                black_box(
-                    clone_store(&src, &out, &[], &TransferOptions::default(), &NoProgress).unwrap(),
-                );
-                total += start.elapsed();
-                std::fs::remove_dir_all(&out).unwrap();
-            }
-            total
+            timed_each(
+                iters,
+                || s.fresh_dir("clone"),
+                |out| {
+                    let options = TransferOptions::default();
+                    black_box(clone_store(&src, out, &[], &options, &NoProgress).unwrap());
+                },
+                remove,
+            )
         })
     });
     group.bench_function("object_store", |b| {
         b.iter_custom(|iters| {
-            let mut total = Duration::ZERO;
-            for _ in 0..iters {
-                let out = s
-                    .dir
-                    .join(format!("get-{}", n.fetch_add(1, Ordering::Relaxed)));
-                let start = Instant::now();
-                s.plain_get(&prefix, &out);
-                total += start.elapsed();
-                std::fs::remove_dir_all(&out).unwrap();
-            }
-            total
+            timed_each(
+                iters,
+                || s.fresh_dir("get"),
+                |out| s.plain_get(&prefix, out),
+                remove,
+            )
         })
     });
     group.finish();
@@ -317,8 +334,8 @@ fn pull(c: &mut Criterion, s: &Setup) {
                 &[],
                 &TransferOptions::default(),
                 &NoProgress,
-            )
-            .unwrap();
+            );
+            let report = report.unwrap();
             assert_eq!((report.objects_sent, report.bytes_sent), (0, 0));
         })
     });
@@ -338,74 +355,45 @@ fn epoch_batches(patches: usize) -> Vec<Vec<u32>> {
 }
 
 fn first_epoch(c: &mut Criterion, s: &Setup) {
-    let prefix = s.fresh_prefix();
-    let src = Store::create_with(
-        s.url(&prefix),
-        Encoding::Zstd,
-        &s.options(&s.dir.join("epoch-cache")),
-    )
-    .unwrap();
-    transfer(
-        &s.local,
-        &src,
-        &[],
-        &TransferOptions::default(),
-        &NoProgress,
-    )
-    .unwrap();
+    let (prefix, _) = s.publish("epoch-cache");
     let batches = epoch_batches(s.patches);
     let mut buffer = vec![0u8; BATCH * PATCH_BYTES];
     let mut group = c.benchmark_group("first_epoch");
     group.sampling_mode(SamplingMode::Flat).sample_size(10);
     group.throughput(Throughput::Elements(s.patches as u64));
-    let n = AtomicU64::new(0);
     group.bench_function("remote", |b| {
         b.iter_custom(|iters| {
-            let mut total = Duration::ZERO;
-            for _ in 0..iters {
-                let cache = s
-                    .dir
-                    .join(format!("cold-{}", n.fetch_add(1, Ordering::Relaxed)));
-                let start = Instant::now();
-                let store = Store::open_with(s.url(&prefix), &s.options(&cache)).unwrap();
-                let ds = Dataset::open(&store, "main").unwrap();
-                for batch in &batches {
-                    ds.gather(batch, &mut buffer[..batch.len() * PATCH_BYTES])
-                        .unwrap();
-                }
-                total += start.elapsed();
-                drop(ds);
-                std::fs::remove_dir_all(&cache).unwrap();
-            }
-            total
+            timed_each(
+                iters,
+                || s.fresh_dir("cold"),
+                |cache| {
+                    let store = Store::open_with(s.url(&prefix), &s.options(cache)).unwrap();
+                    let ds = Dataset::open(&store, "main").unwrap();
+                    read_epoch(&ds, &batches, &mut buffer);
+                },
+                |cache| std::fs::remove_dir_all(cache).unwrap(),
+            )
         })
     });
     group.bench_function("local", |b| {
         let ds = Dataset::open(&s.local, "main").unwrap();
-        b.iter(|| {
-            for batch in &batches {
-                ds.gather(batch, &mut buffer[..batch.len() * PATCH_BYTES])
-                    .unwrap();
-            }
-        })
+        b.iter(|| read_epoch(&ds, &batches, &mut buffer))
     });
     group.finish();
 
     // Cache hit after re-open: the warm cache answers everything but the ref.
-    let warm = s.dir.join("warm");
-    let store = Store::open_with(s.url(&prefix), &s.options(&warm)).unwrap();
-    let ds = Dataset::open(&store, "main").unwrap();
-    for batch in &batches {
-        ds.gather(batch, &mut buffer[..batch.len() * PATCH_BYTES])
-            .unwrap();
-    }
+    let store = Store::open_with(s.url(&prefix), &s.options(&s.dir.join("warm"))).unwrap();
+    read_epoch(
+        &Dataset::open(&store, "main").unwrap(),
+        &batches,
+        &mut buffer,
+    );
     let before = store.remote_requests().unwrap();
-    let again = Dataset::open(&store, "main").unwrap();
-    for batch in &batches {
-        again
-            .gather(batch, &mut buffer[..batch.len() * PATCH_BYTES])
-            .unwrap();
-    }
+    read_epoch(
+        &Dataset::open(&store, "main").unwrap(),
+        &batches,
+        &mut buffer,
+    );
     let requests = store.remote_requests().unwrap() - before;
     println!("re-open with a warm cache: {requests} request(s) (the ref)");
     assert_eq!(requests, 1);

@@ -3,6 +3,7 @@
 //! retries or fail clearly once the budget is spent; nothing partial or unverified is ever in
 //! the cache or behind a ref at the destination; a re-run completes.
 
+mod common;
 mod remote_common;
 
 use std::path::Path;
@@ -41,23 +42,6 @@ fn patches(ds: &Dataset) -> Vec<u8> {
     let idx: Vec<u32> = (0..ds.len() as u32).collect();
     let mut out = vec![0u8; ds.len() * porepatch::format::PATCH_BYTES];
     ds.gather(&idx, &mut out).unwrap();
-    out
-}
-
-fn objects(dir: &Path) -> Vec<(String, Vec<u8>)> {
-    let mut out = Vec::new();
-    for a in std::fs::read_dir(dir).unwrap() {
-        for b in std::fs::read_dir(a.unwrap().path()).unwrap() {
-            let b = b.unwrap().path();
-            out.push((
-                b.display()
-                    .to_string()
-                    .replace(&dir.display().to_string(), ""),
-                std::fs::read(&b).unwrap(),
-            ));
-        }
-    }
-    out.sort();
     out
 }
 
@@ -111,8 +95,8 @@ fn push_and_pull_complete_through_every_fault() {
         )
         .unwrap_or_else(|e| panic!("{fault:?}: pull failed: {e}"));
         assert_eq!(
-            objects(&local.root().join("objects")),
-            objects(&pulled.root().join("objects")),
+            common::tree(&local.root().join("objects")),
+            common::tree(&pulled.root().join("objects")),
             "{fault:?}"
         );
         let ds = Dataset::open(&via, "main").unwrap_or_else(|e| panic!("{fault:?}: open: {e}"));

@@ -1,6 +1,7 @@
 //! Remote stores end to end (SPEC.md §2.8) on every backend this machine runs: `memory://`, S3
 //! (moto on loopback) and read-only `http://` (a static file server over a pushed store).
 
+mod common;
 mod remote_common;
 
 use std::path::Path;
@@ -25,6 +26,18 @@ fn local_version(dir: &Path, seed: u64) -> (Store, VersionId) {
     };
     let id = write_procedural_version(&store, &spec, "main", &NoProgress).unwrap();
     (store, id)
+}
+
+/// Clones every ref of `src` into a new local store at `dir`, checks that its object files are
+/// byte for byte those of `local`, and returns it.
+fn clone_like(src: &Store, dir: &Path, local: &Store) -> Store {
+    let options = TransferOptions::default();
+    let (cloned, _) = clone_store(src, dir, &[], &options, &NoProgress).unwrap();
+    assert_eq!(
+        common::tree(&local.root().join("objects")),
+        common::tree(&cloned.root().join("objects"))
+    );
+    cloned
 }
 
 /// Transfers every ref of `src` to `dst` with the default options.
@@ -88,36 +101,11 @@ fn push_read_and_pull_through_memory() {
     assert!(!again.refs[0].moved);
 
     // Pull into a new local store: identical object files, and it verifies.
-    let (pulled, _) = clone_store(
-        &remote,
-        &dir.path().join("pulled"),
-        &[],
-        &TransferOptions::default(),
-        &NoProgress,
-    )
-    .unwrap();
-    assert_eq!(
-        common_tree(&local.root().join("objects")),
-        common_tree(&pulled.root().join("objects"))
-    );
+    let pulled = clone_like(&remote, &dir.path().join("pulled"), &local);
     assert!(pulled.verify(&NoProgress).unwrap().is_ok());
     let report = remote.verify(&NoProgress).unwrap();
     assert!(report.is_ok(), "{:?}", report.problems);
     assert_eq!(report.objects, first.objects_needed);
-}
-
-fn common_tree(dir: &Path) -> Vec<(String, Vec<u8>)> {
-    let mut out = Vec::new();
-    for a in std::fs::read_dir(dir).unwrap() {
-        let a = a.unwrap().path();
-        for b in std::fs::read_dir(&a).unwrap() {
-            let b = b.unwrap().path();
-            let name = b.strip_prefix(dir).unwrap().display().to_string();
-            out.push((name, std::fs::read(&b).unwrap()));
-        }
-    }
-    out.sort();
-    out
 }
 
 #[test]
@@ -279,18 +267,7 @@ fn publish_clone_gc_and_conflicts(url: &str, options: &dyn Fn(&Path) -> StoreOpt
     assert_eq!(all_patches(&Dataset::open(&reader, "main").unwrap()), want);
     let report = reader.verify(&NoProgress).unwrap();
     assert!(report.is_ok(), "{:?}", report.problems);
-    let (cloned, _) = clone_store(
-        &reader,
-        &dir.path().join("clone"),
-        &[],
-        &TransferOptions::default(),
-        &NoProgress,
-    )
-    .unwrap();
-    assert_eq!(
-        common_tree(&local.root().join("objects")),
-        common_tree(&cloned.root().join("objects"))
-    );
+    clone_like(&reader, &dir.path().join("clone"), &local);
 
     // Conditional writes: create-if-absent and swap-if-unchanged, with the winner named.
     let err = store.set_ref("main", &id, RefExpect::Absent).unwrap_err();

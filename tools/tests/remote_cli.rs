@@ -3,6 +3,8 @@
 //! bucket, clone, and the exit code of a lost ref race.
 
 mod common;
+#[path = "../../tests/common/mod.rs"]
+mod lib_common;
 #[path = "../../tests/remote_common/mod.rs"]
 mod remote_common;
 
@@ -42,24 +44,6 @@ fn ok(cache: &Path, args: &[&str]) -> String {
 fn json(cache: &Path, args: &[&str]) -> Value {
     let text = ok(cache, args);
     serde_json::from_str(&text).unwrap_or_else(|e| panic!("{args:?}: not JSON ({e}):\n{text}"))
-}
-
-fn files(dir: &Path) -> Vec<(String, Vec<u8>)> {
-    let mut out = Vec::new();
-    let mut stack = vec![dir.to_path_buf()];
-    while let Some(d) = stack.pop() {
-        for entry in std::fs::read_dir(&d).unwrap() {
-            let path = entry.unwrap().path();
-            if path.is_dir() {
-                stack.push(path);
-            } else {
-                let name = path.strip_prefix(dir).unwrap().display().to_string();
-                out.push((name, std::fs::read(&path).unwrap()));
-            }
-        }
-    }
-    out.sort();
-    out
 }
 
 #[test]
@@ -118,8 +102,8 @@ fn publish_clone_and_read_on_s3() {
     let cloned = dir.path().join("cloned");
     ok(&cache, &["clone", &url, s(&cloned)]);
     assert_eq!(
-        files(&local.join("objects")),
-        files(&cloned.join("objects"))
+        lib_common::tree(&local.join("objects")),
+        lib_common::tree(&cloned.join("objects"))
     );
     assert!(ok(&cache, &["verify", s(&cloned)]).starts_with("ok:"));
 
@@ -145,7 +129,7 @@ fn publish_clone_and_read_on_s3() {
         &cache,
         &["export", "ubc", &url, "demo", "--out", s(&ubc_remote)],
     );
-    assert_eq!(files(&ubc_local), files(&ubc_remote));
+    assert_eq!(lib_common::tree(&ubc_local), lib_common::tree(&ubc_remote));
     for store in [s(&local).to_string(), url.clone()] {
         ok(
             &cache,
