@@ -32,7 +32,7 @@ use std::time::{Duration, Instant};
 use criterion::{criterion_group, criterion_main, Criterion, SamplingMode, Throughput};
 
 use porepatch::format::{ObjectKind, TableKind, PATCH_BYTES, PATCH_SIZE};
-use porepatch::load::gather::{gather_f32_from, gather_from};
+use porepatch::load::gather::{gather_f32_from, gather_from, patch_to_f32, patch_to_f32_reference};
 use porepatch::procedural::{procedural_provenance, ProceduralSpec};
 use porepatch::rng::SplitMix64;
 use porepatch::store::{MAX_MANIFEST_BYTES, MAX_TABLE_BYTES};
@@ -300,6 +300,37 @@ fn loader(c: &mut Criterion) {
                 .expect("gather_f32");
                 black_box(&mut out);
             })
+        });
+        g.finish();
+    }
+
+    // to_f32_32: the per-patch conversion alone on one thread (random patches from RAM), the
+    // fast path against the documented formula written out (its baseline).
+    {
+        let size = PATCH_SIZE / 2;
+        let mut g = c.benchmark_group("to_f32_32");
+        g.throughput(Throughput::Elements(BATCH as u64));
+        let mut out = vec![0f32; size * size];
+        let convert = |f: fn(&[u8; PATCH_BYTES], usize, Normalize, &mut [f32]),
+                       batch: &[u32],
+                       out: &mut [f32]| {
+            for &i in batch {
+                f(
+                    ram_patch(&ram, i).expect("ram patch"),
+                    size,
+                    Normalize::PerPatch,
+                    out,
+                );
+                black_box(&mut *out);
+            }
+        };
+        let mut batches = Batches::new(n);
+        g.bench_function("fast", |b| {
+            b.iter(|| convert(patch_to_f32, batches.next(), &mut out))
+        });
+        let mut batches = Batches::new(n);
+        g.bench_function("reference", |b| {
+            b.iter(|| convert(patch_to_f32_reference, batches.next(), &mut out))
         });
         g.finish();
     }

@@ -20,12 +20,14 @@ import json
 import os
 import sys
 
-GROUPS = ["single", "gather_u8", "gather_f32_32", "sequential", "open", "push", "pull",
+GROUPS = ["single", "gather_u8", "gather_f32_32", "to_f32_32", "sequential", "open", "push", "pull",
           "first_epoch"]
 FUNCTIONS = ("mmap", "ram")
 # Groups whose two functions are named otherwise: (measured, baseline).
 PAIRS = {
     "open": ("open", "read"),
+    # The fast f32 conversion against the formula written out, one thread.
+    "to_f32_32": ("fast", "reference"),
     # `cargo bench --bench remote`: raw bytes/s (push, pull) and patches/s (first_epoch).
     "push": ("porepatch", "object_store"),
     "pull": ("porepatch", "object_store"),

@@ -6,6 +6,8 @@ use super::Dataset;
 use crate::error::{Error, Result};
 use crate::format::{PATCH_BYTES, PATCH_SIZE};
 
+pub use super::to_f32::{patch_to_f32, patch_to_f32_reference};
+
 /// Patches per parallel task: large enough to amortize scheduling, small enough to balance.
 const CHUNK: usize = 64;
 
@@ -36,46 +38,6 @@ where
             }
             Ok(())
         })
-}
-
-/// Converts one 64×64 patch to `size`×`size` f32 (64 = copy, 32 = exact 2×2 mean), normalized.
-pub fn patch_to_f32(patch: &[u8; PATCH_BYTES], size: usize, normalize: Normalize, out: &mut [f32]) {
-    if size == PATCH_SIZE {
-        for (o, &p) in out.iter_mut().zip(patch.iter()) {
-            *o = f32::from(p);
-        }
-    } else {
-        let half = PATCH_SIZE / 2;
-        for r in 0..half {
-            let top = &patch[2 * r * PATCH_SIZE..(2 * r + 1) * PATCH_SIZE];
-            let bottom = &patch[(2 * r + 1) * PATCH_SIZE..(2 * r + 2) * PATCH_SIZE];
-            for c in 0..half {
-                let sum = u16::from(top[2 * c])
-                    + u16::from(top[2 * c + 1])
-                    + u16::from(bottom[2 * c])
-                    + u16::from(bottom[2 * c + 1]);
-                // Exact: sum ≤ 1020 and /4 is a power-of-two scaling in f32.
-                out[r * half + c] = f32::from(sum) / 4.0;
-            }
-        }
-    }
-    match normalize {
-        Normalize::None => {}
-        Normalize::Unit => out.iter_mut().for_each(|v| *v /= 255.0),
-        Normalize::PerPatch => {
-            let n = out.len() as f64;
-            let mean = out.iter().map(|&v| f64::from(v)).sum::<f64>() / n;
-            let var = out
-                .iter()
-                .map(|&v| (f64::from(v) - mean).powi(2))
-                .sum::<f64>()
-                / n;
-            let std = var.sqrt();
-            let scale = if std > 1e-12 { 1.0 / std } else { 0.0 };
-            out.iter_mut()
-                .for_each(|v| *v = ((f64::from(*v) - mean) * scale) as f32);
-        }
-    }
 }
 
 /// Like [`gather_from`], converting to f32 on the way.
