@@ -208,7 +208,7 @@ mod tests {
         ];
         let mut checker = [0u8; PATCH_BYTES];
         for (i, p) in checker.iter_mut().enumerate() {
-            *p = if (i + i / PATCH_SIZE) % 2 == 0 {
+            *p = if (i + i / PATCH_SIZE).is_multiple_of(2) {
                 0
             } else {
                 255
