@@ -59,6 +59,7 @@ pub mod progress;
 pub mod rng;
 pub mod sample;
 pub mod store;
+pub mod stream;
 pub mod synth;
 #[cfg(feature = "tch")]
 pub mod tensor;

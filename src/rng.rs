@@ -49,6 +49,25 @@ impl SplitMix64 {
     }
 }
 
+/// Folds `words` into `seed` with SplitMix64: `h = seed; for w in words: h = SplitMix64(h ^
+/// w).next_u64()`. The stream for words `[w0, w1, …]` is `SplitMix64(derive_seed(seed, [w0, w1,
+/// …]))`; the first word is a tag naming the use (samplers, streams).
+pub fn derive_seed(seed: u64, words: &[u64]) -> u64 {
+    words
+        .iter()
+        .fold(seed, |h, &w| SplitMix64::new(h ^ w).next_u64())
+}
+
+/// The forward Fisher–Yates shuffle: for `i` in `0 .. len-1`: `j = i + below(len - i)`, swap
+/// `v[i]` and `v[j]` (nothing is drawn for `len ≤ 1`).
+pub fn shuffle<T>(v: &mut [T], rng: &mut SplitMix64) {
+    let n = v.len();
+    for i in 0..n.saturating_sub(1) {
+        let j = i + rng.below((n - i) as u64) as usize;
+        v.swap(i, j);
+    }
+}
+
 impl TryRng for SplitMix64 {
     type Error = Infallible;
 

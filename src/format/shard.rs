@@ -166,7 +166,7 @@ pub fn write_shard(
 
 /// A checked shard whose columns borrow from one buffer (normally a memory map): reading a
 /// patch is a slice of the mapped file, no copy.
-#[derive(Debug)]
+#[derive(Clone, Debug)]
 pub struct ShardColumns {
     data: Bytes,
     rows: usize,

@@ -2,6 +2,7 @@
 //! builds the label → patches index, and memory-maps shards on first use.
 
 pub mod gather;
+mod shards;
 mod to_f32;
 mod verify;
 mod view;

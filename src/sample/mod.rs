@@ -11,7 +11,7 @@
 //!
 //! # Randomness (normative for reimplementations)
 //!
-//! All randomness is [`SplitMix64`] (SPEC.md §4.4):
+//! All randomness is [`SplitMix64`](crate::rng::SplitMix64) (SPEC.md §4.4):
 //! `next_u64` adds `0x9E3779B97F4A7C15` to the state and returns the standard SplitMix64 mix;
 //! `below(n)` draws `v = next_u64()` until `v < u64::MAX - (u64::MAX % n)` and returns `v % n`.
 //! Streams are keyed with [`derive_seed`]: `h = seed; for w in words: h =
@@ -33,7 +33,6 @@ pub use hardest::{
     HardestNegative, NegativeSide,
 };
 
-use crate::rng::SplitMix64;
 
 /// Tag of the HardNet-mode label stream of one batch: words `[TAG_HARDNET, epoch, step]`.
 pub const TAG_HARDNET: u64 = 1;
@@ -46,21 +45,8 @@ pub const TAG_ROUND: u64 = 3;
 /// `[TAG_GROUPS, epoch, dataset label]`.
 pub const TAG_GROUPS: u64 = 4;
 
-/// Folds `words` into `seed` with SplitMix64 (see the module docs): the key of one random stream.
-pub fn derive_seed(seed: u64, words: &[u64]) -> u64 {
-    words
-        .iter()
-        .fold(seed, |h, &w| SplitMix64::new(h ^ w).next_u64())
-}
-
-/// The forward Fisher–Yates shuffle of the module docs.
-pub(crate) fn shuffle<T>(v: &mut [T], rng: &mut SplitMix64) {
-    let n = v.len();
-    for i in 0..n.saturating_sub(1) {
-        let j = i + rng.below((n - i) as u64) as usize;
-        v.swap(i, j);
-    }
-}
+pub use crate::rng::derive_seed;
+pub(crate) use crate::rng::shuffle;
 
 /// How batches are drawn.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
