@@ -6,7 +6,9 @@ use std::collections::{HashMap, HashSet};
 use std::sync::Arc;
 
 use porepatch::format::VersionId;
-use porepatch::stream::{EpochOrder, EpochPlan, Layout, StreamOptions, StreamState, Tail, Topology};
+use porepatch::stream::{
+    EpochOrder, EpochPlan, Layout, StreamOptions, StreamState, Tail, Topology,
+};
 use proptest::prelude::*;
 
 const WORLDS: [u32; 5] = [1, 2, 3, 4, 8];
@@ -65,7 +67,14 @@ fn topo(w: u32, k: u32, b: u32) -> Topology {
 fn strategy() -> impl Strategy<Value = (Vec<u32>, StreamOptions, u32)> {
     (
         prop::collection::vec(1u32..60, 1..14),
-        (any::<u64>(), 1u32..5, 1u32..4, 1u32..6, any::<bool>(), any::<bool>()),
+        (
+            any::<u64>(),
+            1u32..5,
+            1u32..4,
+            1u32..6,
+            any::<bool>(),
+            any::<bool>(),
+        ),
         1u32..7,
     )
         .prop_map(|(sizes, (seed, c, block, chunk, pad, shuffle), b)| {
@@ -204,14 +213,20 @@ fn the_order_is_deterministic_and_changes_with_the_epoch_and_seed() {
     let read = |o: &StreamOptions, e: u64| {
         let order = Arc::new(EpochOrder::new(&lay, o, e).unwrap());
         let mut c = order.cursor();
-        (0..order.len()).map(|p| c.index_at(p)).collect::<Vec<u32>>()
+        (0..order.len())
+            .map(|p| c.index_at(p))
+            .collect::<Vec<u32>>()
     };
     assert_eq!(read(&opts, 3), read(&opts, 3));
     assert_ne!(read(&opts, 3), read(&opts, 4));
     assert_ne!(read(&opts, 3), read(&StreamOptions::seeded(43), 3));
     let mut plain = StreamOptions::seeded(42);
     plain.shuffle = false;
-    assert_eq!(read(&plain, 0), (0..2700).collect::<Vec<u32>>(), "no shuffle = dataset order");
+    assert_eq!(
+        read(&plain, 0),
+        (0..2700).collect::<Vec<u32>>(),
+        "no shuffle = dataset order"
+    );
 }
 
 #[test]
@@ -229,7 +244,10 @@ fn partitions_aligned_with_ranks_give_each_rank_its_own_shards() {
     }
     for a in 0..4 {
         for b in a + 1..4 {
-            assert!(shards_of_rank[a].is_disjoint(&shards_of_rank[b]), "ranks {a} and {b}");
+            assert!(
+                shards_of_rank[a].is_disjoint(&shards_of_rank[b]),
+                "ranks {a} and {b}"
+            );
         }
     }
 }
@@ -243,15 +261,26 @@ fn a_state_of_another_stream_is_refused_saying_what_differs() {
     other.block_shards = 8;
     other.tail = Tail::Pad;
     let err = state.check(&version, &other).unwrap_err().to_string();
-    assert!(err.contains("block_shards: state 4, stream 8") && err.contains("tail: state drop, stream pad"), "{err}");
-    let err = state.check(&VersionId::of(b"two"), &opts).unwrap_err().to_string();
+    assert!(
+        err.contains("block_shards: state 4, stream 8")
+            && err.contains("tail: state drop, stream pad"),
+        "{err}"
+    );
+    let err = state
+        .check(&VersionId::of(b"two"), &opts)
+        .unwrap_err()
+        .to_string();
     assert!(err.contains("version: state"), "{err}");
     // Hostile or foreign JSON.
     for bad in [
         "{}".to_string(),
         state.to_json().replace("porepatch-stream/1", "mosaic/1"),
-        state.to_json().replace("\"epoch\"", "\"extra\":1,\"epoch\""),
-        state.to_json().replace("\"partitions\":1", "\"partitions\":0"),
+        state
+            .to_json()
+            .replace("\"epoch\"", "\"extra\":1,\"epoch\""),
+        state
+            .to_json()
+            .replace("\"partitions\":1", "\"partitions\":0"),
         " ".repeat(5000),
     ] {
         assert!(StreamState::from_json(&bad).is_err(), "{bad:.80}");

@@ -10,6 +10,11 @@ use crate::format::shard::ShardColumns;
 use crate::format::Split;
 
 impl Dataset {
+    /// The store the version was opened from.
+    pub fn store(&self) -> &crate::store::Store {
+        &self.store
+    }
+
     fn check_shard(&self, s: usize) -> Result<()> {
         if s < self.shards.len() {
             Ok(())

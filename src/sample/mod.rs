@@ -33,7 +33,6 @@ pub use hardest::{
     HardestNegative, NegativeSide,
 };
 
-
 /// Tag of the HardNet-mode label stream of one batch: words `[TAG_HARDNET, epoch, step]`.
 pub const TAG_HARDNET: u64 = 1;
 /// Tag of the HardNet-mode patch stream of one label of a batch: words

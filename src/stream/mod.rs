@@ -57,11 +57,13 @@
 //! rank r reads only the partitions ≡ r (mod gcd(C, W)), so nodes download disjoint shards.
 //! With C = 1 (the default) every rank reads the same window of one order.
 
+mod loader;
 mod order;
 mod state;
 
 use serde::{Deserialize, Serialize};
 
+pub use loader::{BatchData, Decode, LoaderOptions, LoaderStats, StreamBatch, StreamLoader};
 pub use order::{Cursor, EpochOrder, Layout};
 pub use state::{StreamState, STATE_FORMAT};
 
@@ -173,7 +175,10 @@ impl StreamOptions {
             ("chunk", self.chunk.to_string()),
             ("tail", format!("{:?}", self.tail).to_lowercase()),
             ("shuffle", self.shuffle.to_string()),
-            ("split", self.split.map_or("all", |s| s.as_str()).to_string()),
+            (
+                "split",
+                self.split.map_or("all", |s| s.as_str()).to_string(),
+            ),
         ]
     }
 }
@@ -329,7 +334,7 @@ impl EpochPlan {
         let o = self.order.options();
         let (c, u) = (u64::from(o.partitions), u64::from(o.chunk));
         let per_step = self.topology.global_batch();
-        if c == 1 || per_step % u != 0 {
+        if c == 1 || !per_step.is_multiple_of(u) {
             return c;
         }
         // Each step advances the chunk by W·b/u, so the pattern repeats after C steps.

@@ -37,7 +37,10 @@ impl Layout {
 
     /// Samples (patches) in the layout.
     pub fn len(&self) -> u64 {
-        self.shards.iter().map(|(_, r)| u64::from(r.end - r.start)).sum()
+        self.shards
+            .iter()
+            .map(|(_, r)| u64::from(r.end - r.start))
+            .sum()
     }
 
     /// True when the layout holds no sample.
@@ -46,18 +49,19 @@ impl Layout {
     }
 }
 
-/// A maximal run of one shard's consecutive dataset indices inside a partition.
+/// Consecutive dataset indices of one shard inside a partition; consecutive pieces of one
+/// shard form a span.
 #[derive(Clone, Debug)]
-struct Span {
+struct Piece {
     shard: u32,
     indices: Range<u32>,
 }
 
-/// A shuffle block: `spans[spans]` of one partition, starting at partition index `start`.
+/// A shuffle block: `pieces[pieces]` of one partition, starting at partition index `start`.
 #[derive(Clone, Debug)]
 struct Block {
     start: u64,
-    spans: Range<usize>,
+    pieces: Range<usize>,
 }
 
 /// The order of one epoch. `Send + Sync`; read it through a [`Cursor`].
@@ -69,7 +73,7 @@ pub struct EpochOrder {
     part_len: u64,
     /// N: samples of the layout.
     samples: u64,
-    spans: Vec<Span>,
+    pieces: Vec<Piece>,
     /// Blocks of each partition, by start.
     blocks: Vec<Vec<Block>>,
 }
@@ -99,18 +103,21 @@ impl EpochOrder {
                 "tail = drop leaves no sample: lower partitions or chunk, or use tail = pad",
             ));
         }
-        let mut order: Vec<(u32, Range<u32>)> = layout.shards.clone();
+        // Consecutive entries of one shard move together.
+        let mut groups: Vec<&[(u32, Range<u32>)]> =
+            layout.shards.chunk_by(|a, b| a.0 == b.0).collect();
         if options.shuffle {
             let mut rng = SplitMix64::new(derive_seed(options.seed, &[TAG_STREAM_SHARDS, epoch]));
-            shuffle(&mut order, &mut rng);
+            shuffle(&mut groups, &mut rng);
         }
-        let (spans, blocks) = partition_spans(&order, part_len, options);
+        let order: Vec<(u32, Range<u32>)> = groups.into_iter().flatten().cloned().collect();
+        let (pieces, blocks) = partition_pieces(&order, part_len, options);
         Ok(EpochOrder {
             epoch,
             options: options.clone(),
             part_len,
             samples,
-            spans,
+            pieces,
             blocks,
         })
     }
@@ -184,7 +191,7 @@ impl EpochOrder {
 
     /// The distinct shards block `b` of partition `c` reads.
     pub fn block_shards(&self, c: usize, b: usize) -> Vec<u32> {
-        let mut shards: Vec<u32> = self.spans[self.blocks[c][b].spans.clone()]
+        let mut shards: Vec<u32> = self.pieces[self.blocks[c][b].pieces.clone()]
             .iter()
             .map(|s| s.shard)
             .collect();
@@ -196,13 +203,16 @@ impl EpochOrder {
     /// The dataset indices of block `b` of partition `c`, in order (shuffled unless
     /// `shuffle = false`).
     pub fn block_indices(&self, c: usize, b: usize) -> Vec<u32> {
-        let mut out: Vec<u32> = self.spans[self.blocks[c][b].spans.clone()]
+        let mut out: Vec<u32> = self.pieces[self.blocks[c][b].pieces.clone()]
             .iter()
             .flat_map(|s| s.indices.clone())
             .collect();
         if self.options.shuffle {
             let words = [TAG_STREAM_BLOCK, self.epoch, c as u64, b as u64];
-            shuffle(&mut out, &mut SplitMix64::new(derive_seed(self.options.seed, &words)));
+            shuffle(
+                &mut out,
+                &mut SplitMix64::new(derive_seed(self.options.seed, &words)),
+            );
         }
         out
     }
@@ -235,7 +245,7 @@ impl EpochOrder {
 
     /// Distinct shards of the layout this epoch reads.
     pub fn distinct_shards(&self) -> u64 {
-        let mut shards: Vec<u32> = self.spans.iter().map(|s| s.shard).collect();
+        let mut shards: Vec<u32> = self.pieces.iter().map(|s| s.shard).collect();
         shards.sort_unstable();
         shards.dedup();
         shards.len() as u64
@@ -243,54 +253,64 @@ impl EpochOrder {
 }
 
 /// Steps 2–4: the shard-ordered samples (repeated cyclically under pad) cut into partitions of
-/// `part_len`, each cut into spans at shard changes and into blocks of `block_shards` spans.
-fn partition_spans(
+/// `part_len`, each into pieces at entry and partition boundaries, pieces into spans at shard
+/// changes, and spans into blocks of `block_shards`.
+fn partition_pieces(
     order: &[(u32, Range<u32>)],
     part_len: u64,
     options: &StreamOptions,
-) -> (Vec<Span>, Vec<Vec<Block>>) {
+) -> (Vec<Piece>, Vec<Vec<Block>>) {
     let per_block = options.block_shards as usize;
-    let mut spans = Vec::new();
+    let mut pieces = Vec::new();
     let mut blocks: Vec<Vec<Block>> = Vec::with_capacity(options.partitions as usize);
     let mut source = order.iter().cycle().cloned();
     let mut pending: Option<(u32, Range<u32>)> = None;
     for _ in 0..options.partitions {
-        let mut part_blocks = Vec::new();
-        let (mut filled, mut in_block) = (0u64, 0usize);
+        let mut part_blocks: Vec<Block> = Vec::new();
+        let (mut filled, mut spans_in_block) = (0u64, 0usize);
+        let mut previous: Option<u32> = None;
         while filled < part_len {
             // Invariant: `order` is non-empty (the layout has samples), so the cycle never ends.
-            let (shard, range) = pending.take().unwrap_or_else(|| source.next().expect("cycle"));
+            let (shard, range) = pending
+                .take()
+                .unwrap_or_else(|| source.next().expect("cycle"));
             let take = u64::from(range.end - range.start).min(part_len - filled) as u32;
             let cut = range.start + take;
             if cut < range.end {
                 pending = Some((shard, cut..range.end));
             }
-            if in_block == 0 {
-                part_blocks.push(Block {
-                    start: filled,
-                    spans: spans.len()..spans.len(),
-                });
+            if previous != Some(shard) {
+                if spans_in_block == per_block || part_blocks.is_empty() {
+                    part_blocks.push(Block {
+                        start: filled,
+                        pieces: pieces.len()..pieces.len(),
+                    });
+                    spans_in_block = 0;
+                }
+                spans_in_block += 1;
+                previous = Some(shard);
             }
-            spans.push(Span {
+            pieces.push(Piece {
                 shard,
                 indices: range.start..cut,
             });
-            let block = part_blocks.last_mut().expect("pushed above");
-            block.spans.end = spans.len();
-            in_block = (in_block + 1) % per_block;
+            part_blocks.last_mut().expect("pushed above").pieces.end = pieces.len();
             filled += u64::from(take);
         }
         blocks.push(part_blocks);
     }
-    (spans, blocks)
+    (pieces, blocks)
 }
+
+/// `((partition, block), its indices in order)`.
+type CachedBlock = ((usize, usize), Arc<[u32]>);
 
 /// Reads positions of an [`EpochOrder`], keeping recently used blocks' permutations.
 #[derive(Debug)]
 pub struct Cursor {
     order: Arc<EpochOrder>,
-    /// Most recent last: ((partition, block), indices).
-    blocks: Vec<((usize, usize), Arc<[u32]>)>,
+    /// Most recent last.
+    blocks: Vec<CachedBlock>,
 }
 
 impl Cursor {

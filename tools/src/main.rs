@@ -8,6 +8,7 @@ mod mine_cmd;
 mod progress;
 mod report;
 mod stores;
+mod stream_cmd;
 mod transfer_cmd;
 
 use std::path::PathBuf;
@@ -123,6 +124,11 @@ enum Command {
         after_help = "Example:\n  porepatch import ubc ubc/liberty --store ubc-store --ref liberty --name liberty"
     )]
     Import(convert_cmd::ImportArgs),
+    /// Print an epoch's streaming order: `position index rank worker` per sample.
+    #[command(
+        after_help = "Example:\n  porepatch stream-order demo-store demo --seed 7 --epoch 2 --world-size 2 --workers 3 --batch-size 64\n  porepatch stream-order demo-store demo --world-size 4 --batch-size 64 --from state.json"
+    )]
+    StreamOrder(stream_cmd::StreamOrderArgs),
     /// Synthesize 4 small subjects, build v1 from them with PSIFT-style keypoints and show it.
     #[command(
         after_help = "Example:\n  porepatch demo --out /tmp/pp-demo\n  porepatch demo --procedural --out /tmp/pp-fast --subjects 8"
@@ -293,6 +299,7 @@ fn run(cli: Cli) -> porepatch::Result<ExitCode> {
             );
         }
         Command::Push(args) | Command::Pull(args) => transfer_cmd::run_transfer(&args)?,
+        Command::StreamOrder(args) => stream_cmd::run(&args)?,
         Command::Clone(args) => transfer_cmd::run_clone(&args)?,
         Command::Build(args) => {
             let start = std::time::Instant::now();

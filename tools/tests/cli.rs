@@ -66,7 +66,21 @@ fn gc_count(report: &str, word: &str) -> u64 {
 #[test]
 fn every_subcommand_has_help_with_an_example() {
     let all = [
-        "info", "log", "verify", "gc", "demo", "build", "synth", "eval", "mine", "export", "import",
+        "info",
+        "log",
+        "verify",
+        "gc",
+        "demo",
+        "build",
+        "synth",
+        "eval",
+        "mine",
+        "export",
+        "import",
+        "push",
+        "pull",
+        "clone",
+        "stream-order",
     ];
     for sub in all {
         let text = ok(&[sub, "--help"]);

@@ -13,7 +13,8 @@
 //!   the exclusive lock without waiting, and skips what it cannot take, so an object that a
 //!   `Dataset` has mapped is never deleted (usage may then exceed the limit until it is unpinned).
 //! - **Least recently used first.** Each use stamps the entry's modification time; eviction
-//!   removes the oldest unpinned entries until usage is at most the limit.
+//!   removes the oldest unpinned entries until usage is at most the limit, and before a fetch
+//!   until the new entry fits too, so usage exceeds the limit only while pinned entries fill it.
 //! - **Deletes only its own entries.** Only files named exactly by an object id in the
 //!   `objects/ab/cdef…` fan-out, their lock files, and temp files of dead processes are ever
 //!   removed: a cache directory pointed at the wrong place loses nothing else.
@@ -199,6 +200,8 @@ impl Cache {
         if let Some(hit) = self.get(id, size, false)? {
             return Ok(hit);
         }
+        // Make room first, so that usage stays within the limit while unpinned entries can go.
+        self.evict_to_make_room(size)?;
         let entry = self.fetch_entry(id, size, fetch)?;
         drop(lock);
         self.evict_above_limit()?;
@@ -333,9 +336,16 @@ impl Cache {
     /// Removes least recently used entries that nobody has pinned until usage is at most the
     /// limit (or only pinned entries are left). Returns the bytes removed.
     pub fn evict_above_limit(&self) -> Result<u64> {
+        self.evict_to_make_room(0)
+    }
+
+    /// Removes least recently used unpinned entries until usage + `incoming` is at most the
+    /// limit (or only pinned entries are left). Returns the bytes removed.
+    fn evict_to_make_room(&self, incoming: u64) -> Result<u64> {
         let Some(limit) = self.limit else {
             return Ok(0);
         };
+        let limit = limit.saturating_sub(incoming);
         let evict_path = self.dir.join("evict.lock");
         let evict = lock_file(&evict_path)?;
         evict.lock().map_err(|e| Error::io(&evict_path, e))?;

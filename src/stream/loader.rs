@@ -1,0 +1,523 @@
+//! The background pipeline: a fetch thread maps (local) or downloads through the cache (remote)
+//! the shards of the next steps, a decode thread gathers and converts each step's batch, and
+//! bounded channels between them and the consumer give back-pressure. Residency is the union of
+//! the steps in flight; a shard no step in flight needs is released (and may be evicted).
+
+use std::collections::HashMap;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::mpsc::{sync_channel, Receiver, SyncSender};
+use std::sync::Arc;
+use std::thread::JoinHandle;
+
+use super::{Cursor, EpochOrder, EpochPlan, Layout, StreamOptions, StreamState, Topology};
+use crate::error::{Error, Result};
+use crate::format::shard::ShardColumns;
+use crate::format::PATCH_BYTES;
+use crate::load::gather::{gather_f32_from, gather_from};
+use crate::load::{Dataset, Normalize};
+
+/// How each batch is delivered.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Decode {
+    /// The stored bytes, 4096 per patch.
+    U8,
+    /// `size`×`size` f32 per patch (64, or 32 = exact 2×2 mean), as [`Dataset::gather_f32`].
+    F32 {
+        /// 32 or 64.
+        size: usize,
+        /// Normalization.
+        normalize: Normalize,
+    },
+}
+
+/// A batch's pixels.
+#[derive(Clone, Debug, PartialEq)]
+pub enum BatchData {
+    /// `Decode::U8`.
+    U8(Vec<u8>),
+    /// `Decode::F32`.
+    F32(Vec<f32>),
+}
+
+/// One step's batch for this rank.
+#[derive(Clone, Debug, PartialEq)]
+pub struct StreamBatch {
+    /// Epoch.
+    pub epoch: u64,
+    /// Step within the epoch's plan (counted from the plan's start).
+    pub step: u64,
+    /// Dataset indices, in order.
+    pub indices: Vec<u32>,
+    /// Their pixels, in the same order.
+    pub data: BatchData,
+}
+
+/// Pipeline settings (none of them changes what is yielded).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[non_exhaustive]
+pub struct LoaderOptions {
+    /// Steps fetched ahead of the one being decoded (≥ 1, default 2).
+    pub prefetch: usize,
+    /// The delivered format (default f32 32×32 per-patch normalized).
+    pub decode: Decode,
+}
+
+impl Default for LoaderOptions {
+    fn default() -> Self {
+        LoaderOptions {
+            prefetch: 2,
+            decode: Decode::F32 {
+                size: 32,
+                normalize: Normalize::PerPatch,
+            },
+        }
+    }
+}
+
+impl LoaderOptions {
+    /// Steps whose shards may be held at once: the prefetched ones, the one being fetched, the
+    /// one being decoded and the one waiting for the consumer.
+    pub fn steps_in_flight(&self) -> u64 {
+        self.prefetch as u64 + 3
+    }
+}
+
+/// What the pipeline has done (for the stated memory and cache bounds).
+#[derive(Debug, Default)]
+pub struct LoaderStats {
+    resident: AtomicU64,
+    peak_resident: AtomicU64,
+    loads: AtomicU64,
+}
+
+impl LoaderStats {
+    /// Shards held now.
+    pub fn resident(&self) -> u64 {
+        self.resident.load(Ordering::Relaxed)
+    }
+
+    /// Most shards held at once.
+    pub fn peak_resident(&self) -> u64 {
+        self.peak_resident.load(Ordering::Relaxed)
+    }
+
+    /// Shard loads (a shard read again after it was released counts again).
+    pub fn loads(&self) -> u64 {
+        self.loads.load(Ordering::Relaxed)
+    }
+}
+
+/// A loaded shard, counted in [`LoaderStats::resident`] while any step holds it.
+struct Resident {
+    columns: ShardColumns,
+    first: u32,
+    stats: Arc<LoaderStats>,
+}
+
+impl Drop for Resident {
+    fn drop(&mut self) {
+        self.stats.resident.fetch_sub(1, Ordering::Relaxed);
+    }
+}
+
+/// A step whose shards are loaded.
+struct Job {
+    step: u64,
+    indices: Vec<u32>,
+    shards: Vec<(usize, Arc<Resident>)>,
+}
+
+/// One rank's stream: yields this rank's batches of the current epoch in step order.
+pub struct StreamLoader {
+    dataset: Arc<Dataset>,
+    layout: Arc<Layout>,
+    options: StreamOptions,
+    topology: Topology,
+    rank: u32,
+    loader: LoaderOptions,
+    plan: EpochPlan,
+    /// Steps of `plan` the consumer has taken.
+    taken: u64,
+    stats: Arc<LoaderStats>,
+    pipeline: Option<Pipeline>,
+}
+
+impl std::fmt::Debug for StreamLoader {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("StreamLoader")
+            .field("epoch", &self.epoch())
+            .field("rank", &self.rank)
+            .field("taken", &self.taken)
+            .field("steps", &self.plan.steps())
+            .finish()
+    }
+}
+
+impl StreamLoader {
+    /// Rank `rank`'s stream of `ds` from the start of epoch 0.
+    pub fn new(
+        ds: Arc<Dataset>,
+        options: StreamOptions,
+        topology: Topology,
+        rank: u32,
+        loader: LoaderOptions,
+    ) -> Result<Self> {
+        let state = StreamState::start(ds.id(), options, 0);
+        Self::resume(ds, &state, topology, rank, loader)
+    }
+
+    /// Continues from `state` (refused when it belongs to another version or options); the
+    /// topology may differ from the one that saved it.
+    pub fn resume(
+        ds: Arc<Dataset>,
+        state: &StreamState,
+        topology: Topology,
+        rank: u32,
+        loader: LoaderOptions,
+    ) -> Result<Self> {
+        state.options.check()?;
+        state.check(&ds.id(), &state.options)?;
+        if rank >= topology.world_size {
+            return Err(Error::input(
+                "stream rank",
+                rank,
+                format!("must be < world_size = {}", topology.world_size),
+            ));
+        }
+        if loader.prefetch == 0 {
+            return Err(Error::input("stream prefetch", 0, "must be ≥ 1"));
+        }
+        if let Decode::F32 { size, .. } = loader.decode {
+            if size != 32 && size != 64 {
+                return Err(Error::input("stream decode size", size, "must be 64 or 32"));
+            }
+        }
+        let layout = Arc::new(Layout::of(&ds, state.options.split)?);
+        let plan = plan_for(
+            &layout,
+            &state.options,
+            topology,
+            state.epoch,
+            state.samples_seen,
+        )?;
+        let me = StreamLoader {
+            dataset: ds,
+            layout,
+            options: state.options.clone(),
+            topology,
+            rank,
+            loader,
+            plan,
+            taken: 0,
+            stats: Arc::new(LoaderStats::default()),
+            pipeline: None,
+        };
+        me.check_cache()?;
+        Ok(me)
+    }
+
+    /// Refuses a cache whose limit cannot hold the shards the pipeline may hold at once.
+    fn check_cache(&self) -> Result<()> {
+        let Some(cache) = self.dataset.store().cache() else {
+            return Ok(());
+        };
+        let Some(limit) = cache.limit() else {
+            return Ok(());
+        };
+        let shards = self.resident_bound();
+        let largest = self.largest_shard();
+        let need = shards.saturating_mul(largest);
+        if need > limit {
+            return Err(Error::input(
+                format!("cache limit of {}", cache.dir().display()),
+                limit,
+                format!(
+                    "this stream may hold {shards} shards of up to {largest} bytes at once ({need} bytes): raise the limit, or lower block_shards or prefetch"
+                ),
+            ));
+        }
+        Ok(())
+    }
+
+    fn largest_shard(&self) -> u64 {
+        let shards = &self.dataset.manifest().shards;
+        self.layout
+            .shards
+            .iter()
+            .map(|(s, _)| shards[*s as usize].raw_size)
+            .max()
+            .unwrap_or(0)
+    }
+
+    /// The bound on shards this loader holds at once ([`EpochPlan::resident_shards`] for the
+    /// steps in flight).
+    pub fn resident_bound(&self) -> u64 {
+        self.plan.resident_shards(self.loader.steps_in_flight())
+    }
+
+    /// The pipeline's counters.
+    pub fn stats(&self) -> &LoaderStats {
+        &self.stats
+    }
+
+    /// The epoch being streamed.
+    pub fn epoch(&self) -> u64 {
+        self.plan.order().epoch()
+    }
+
+    /// The current epoch's plan.
+    pub fn plan(&self) -> &EpochPlan {
+        &self.plan
+    }
+
+    /// Where the training loop is: the steps it has taken, over all ranks. At the end of an
+    /// epoch this is the start of the next one.
+    pub fn state(&self) -> StreamState {
+        let (epoch, seen) = if self.taken >= self.plan.steps() {
+            (self.epoch() + 1, 0)
+        } else {
+            let seen = self.plan.start() + self.taken * self.topology.global_batch();
+            (self.epoch(), seen)
+        };
+        StreamState {
+            samples_seen: seen,
+            ..StreamState::start(self.dataset.id(), self.options.clone(), epoch)
+        }
+    }
+
+    /// Moves to the start of `epoch` (stopping the current pipeline).
+    pub fn set_epoch(&mut self, epoch: u64) -> Result<()> {
+        self.pipeline = None;
+        self.plan = plan_for(&self.layout, &self.options, self.topology, epoch, 0)?;
+        self.taken = 0;
+        Ok(())
+    }
+
+    fn start_pipeline(&mut self) -> &mut Pipeline {
+        let setup = Setup {
+            dataset: Arc::clone(&self.dataset),
+            plan: self.plan.clone(),
+            rank: self.rank,
+            first_step: self.taken,
+            decode: self.loader.decode,
+            stats: Arc::clone(&self.stats),
+        };
+        self.pipeline
+            .get_or_insert_with(|| Pipeline::start(setup, self.loader.prefetch))
+    }
+}
+
+impl Iterator for StreamLoader {
+    type Item = Result<StreamBatch>;
+
+    /// The next batch of this epoch (`None` at its end: call [`StreamLoader::set_epoch`]). An
+    /// error (a shard that fails its checks, a download that failed after retries) names the
+    /// shard and ends the epoch's pipeline.
+    fn next(&mut self) -> Option<Result<StreamBatch>> {
+        if self.taken >= self.plan.steps() {
+            self.pipeline = None;
+            return None;
+        }
+        let received = self.start_pipeline().batches.recv();
+        match received {
+            Ok(Ok(batch)) => {
+                self.taken += 1;
+                Some(Ok(batch))
+            }
+            Ok(Err(e)) => {
+                self.pipeline = None;
+                Some(Err(e))
+            }
+            Err(_) => {
+                self.pipeline = None;
+                Some(Err(Error::input(
+                    "stream pipeline",
+                    "stopped",
+                    "a loader thread ended without a result",
+                )))
+            }
+        }
+    }
+}
+
+fn plan_for(
+    layout: &Layout,
+    options: &StreamOptions,
+    topology: Topology,
+    epoch: u64,
+    start: u64,
+) -> Result<EpochPlan> {
+    let order = Arc::new(EpochOrder::new(layout, options, epoch)?);
+    EpochPlan::new(order, topology, start)
+}
+
+/// Everything the threads of one epoch need.
+struct Setup {
+    dataset: Arc<Dataset>,
+    plan: EpochPlan,
+    rank: u32,
+    first_step: u64,
+    decode: Decode,
+    stats: Arc<LoaderStats>,
+}
+
+/// The two threads of one epoch; dropping it stops and joins them.
+struct Pipeline {
+    batches: Receiver<Result<StreamBatch>>,
+    stop: Arc<AtomicBool>,
+    threads: Vec<JoinHandle<()>>,
+}
+
+impl Pipeline {
+    fn start(setup: Setup, prefetch: usize) -> Self {
+        let (job_tx, job_rx) = sync_channel::<Result<Job>>(prefetch);
+        let (batch_tx, batch_rx) = sync_channel::<Result<StreamBatch>>(1);
+        let stop = Arc::new(AtomicBool::new(false));
+        let setup = Arc::new(setup);
+        let fetch = {
+            let (setup, stop) = (Arc::clone(&setup), Arc::clone(&stop));
+            std::thread::Builder::new()
+                .name("porepatch-fetch".into())
+                .spawn(move || fetch_loop(&setup, &stop, &job_tx))
+        };
+        let decode = {
+            let setup = Arc::clone(&setup);
+            std::thread::Builder::new()
+                .name("porepatch-decode".into())
+                .spawn(move || decode_loop(&setup, &job_rx, &batch_tx))
+        };
+        let mut threads = Vec::new();
+        for t in [fetch, decode] {
+            match t {
+                Ok(handle) => threads.push(handle),
+                // The receiver then reports a stopped pipeline.
+                Err(_) => stop.store(true, Ordering::Relaxed),
+            }
+        }
+        Pipeline {
+            batches: batch_rx,
+            stop,
+            threads,
+        }
+    }
+}
+
+impl Drop for Pipeline {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        // Closing the receiver unblocks the decoder, whose exit unblocks the fetcher.
+        let (_, closed) = sync_channel(0);
+        drop(std::mem::replace(&mut self.batches, closed));
+        for t in self.threads.drain(..) {
+            let _ = t.join();
+        }
+    }
+}
+
+/// Fetch thread: each step's indices, its shards loaded (kept while a later step needs them).
+fn fetch_loop(setup: &Setup, stop: &AtomicBool, out: &SyncSender<Result<Job>>) {
+    let mut cursor: Cursor = setup.plan.order().cursor();
+    let mut resident: HashMap<usize, Arc<Resident>> = HashMap::new();
+    for step in setup.first_step..setup.plan.steps() {
+        if stop.load(Ordering::Relaxed) {
+            return;
+        }
+        let job = load_step(setup, &mut cursor, &mut resident, step);
+        let failed = job.is_err();
+        if out.send(job).is_err() || failed {
+            return;
+        }
+    }
+}
+
+fn load_step(
+    setup: &Setup,
+    cursor: &mut Cursor,
+    resident: &mut HashMap<usize, Arc<Resident>>,
+    step: u64,
+) -> Result<Job> {
+    let ds = &setup.dataset;
+    let indices: Vec<u32> = setup
+        .plan
+        .positions(setup.rank, step)
+        .map(|p| cursor.index_at(p))
+        .collect();
+    let mut needed: Vec<usize> = indices
+        .iter()
+        .map(|&i| ds.shard_of(i as usize))
+        .collect::<Result<_>>()?;
+    needed.sort_unstable();
+    needed.dedup();
+    let mut shards = Vec::with_capacity(needed.len());
+    for &s in &needed {
+        let entry = match resident.get(&s) {
+            Some(r) => Arc::clone(r),
+            None => {
+                let columns = ds.load_shard(s)?;
+                let first = ds.shard_range(s)?.start;
+                let stats = &setup.stats;
+                stats.loads.fetch_add(1, Ordering::Relaxed);
+                let now = stats.resident.fetch_add(1, Ordering::Relaxed) + 1;
+                stats.peak_resident.fetch_max(now, Ordering::Relaxed);
+                Arc::new(Resident {
+                    columns,
+                    first,
+                    stats: Arc::clone(stats),
+                })
+            }
+        };
+        shards.push((s, entry));
+    }
+    // Keep exactly this step's shards; steps in flight hold their own.
+    resident.clear();
+    resident.extend(shards.iter().map(|(s, r)| (*s, Arc::clone(r))));
+    Ok(Job {
+        step,
+        indices,
+        shards,
+    })
+}
+
+/// Decode thread: each job's pixels gathered (in parallel) into its batch.
+fn decode_loop(setup: &Setup, jobs: &Receiver<Result<Job>>, out: &SyncSender<Result<StreamBatch>>) {
+    for job in jobs {
+        let batch = job.and_then(|job| decode(setup, job));
+        let failed = batch.is_err();
+        if out.send(batch).is_err() || failed {
+            return;
+        }
+    }
+}
+
+fn decode(setup: &Setup, job: Job) -> Result<StreamBatch> {
+    let ds = &setup.dataset;
+    let source = |i: u32| -> Result<&[u8; PATCH_BYTES]> {
+        let s = ds.shard_of(i as usize)?;
+        // Invariant: the job holds every shard its indices fall in (load_step).
+        let (_, r) = job
+            .shards
+            .iter()
+            .find(|(n, _)| *n == s)
+            .expect("the step's shards are loaded");
+        Ok(r.columns.pixels_of((i - r.first) as usize))
+    };
+    let n = job.indices.len();
+    let data = match setup.decode {
+        Decode::U8 => {
+            let mut out = vec![0u8; n * PATCH_BYTES];
+            gather_from(source, &job.indices, &mut out)?;
+            BatchData::U8(out)
+        }
+        Decode::F32 { size, normalize } => {
+            let mut out = vec![0f32; n * size * size];
+            gather_f32_from(source, &job.indices, size, normalize, &mut out)?;
+            BatchData::F32(out)
+        }
+    };
+    Ok(StreamBatch {
+        epoch: setup.plan.order().epoch(),
+        step: job.step,
+        indices: job.indices,
+        data,
+    })
+}
