@@ -9,8 +9,8 @@ use std::sync::Arc;
 use porepatch::format::PATCH_BYTES;
 use porepatch::procedural::{write_procedural_version, ProceduralSpec};
 use porepatch::stream::{
-    BatchData, Decode, EpochOrder, EpochPlan, Layout, LoaderOptions, StreamLoader, StreamOptions,
-    StreamState, Topology,
+    point_views_of, BatchData, Decode, EpochOrder, EpochPlan, Layout, LoaderOptions, StreamLoader,
+    StreamOptions, StreamState, Topology, ViewMode,
 };
 use porepatch::{Dataset, Encoding, NoProgress, Normalize, Store};
 
@@ -216,4 +216,111 @@ fn a_damaged_shard_is_an_error_naming_it_and_dropping_mid_epoch_returns() {
     }
     assert_eq!(errors.len(), 1, "an error after {ok} batches, not a hang");
     assert!(errors[0].contains(&hex), "{}", errors[0]);
+}
+
+fn point_opts(seed: u64, mode: ViewMode) -> StreamOptions {
+    let mut o = opts(seed);
+    o.views = 2;
+    o.view_mode = mode;
+    o
+}
+
+#[test]
+fn point_batches_hold_distinct_labels_with_views_of_each() {
+    let dir = tempfile::tempdir().unwrap();
+    let ds = version(dir.path());
+    for mode in [ViewMode::Cycle, ViewMode::Random] {
+        let o = point_opts(6, mode);
+        let t = topo(2, 24);
+        let mut labels_seen = Vec::new();
+        for rank in 0..2 {
+            for batch in
+                StreamLoader::new(Arc::clone(&ds), o.clone(), t, rank, u8_loader()).unwrap()
+            {
+                let batch = batch.unwrap();
+                let b = batch.labels.len();
+                assert_eq!(b, 24);
+                assert_eq!(batch.indices.len(), 2 * b);
+                for (i, &label) in batch.labels.iter().enumerate() {
+                    let (a, p) = (batch.indices[i], batch.indices[b + i]);
+                    assert_ne!(a, p);
+                    let range = ds.patches_of(label).unwrap();
+                    assert!(
+                        range.contains(&a) && range.contains(&p),
+                        "views of label {label}"
+                    );
+                    assert_ne!(
+                        ds.meta(a as usize).unwrap().image_id,
+                        ds.meta(p as usize).unwrap().image_id
+                    );
+                    assert_eq!(vec![a, p], point_views_of(&ds, &o, 0, label).unwrap());
+                }
+                labels_seen.extend(batch.labels);
+            }
+        }
+        let n = labels_seen.len();
+        labels_seen.sort_unstable();
+        labels_seen.dedup();
+        assert_eq!(
+            labels_seen.len(),
+            n,
+            "{mode:?}: a label at most once per epoch, over all ranks"
+        );
+        assert_eq!(n, ds.num_labels() / 48 * 48);
+    }
+}
+
+#[test]
+fn cycle_mode_uses_each_patch_once_over_a_cycle_of_epochs() {
+    let dir = tempfile::tempdir().unwrap();
+    let ds = version(dir.path());
+    // 4 views from distinct images, k = 2: t = 2 groups, so epochs 0 and 1 use every patch once.
+    let o = point_opts(2, ViewMode::Cycle);
+    let mut used: Vec<u32> = Vec::new();
+    for epoch in 0..2 {
+        for label in 0..ds.num_labels() as u32 {
+            used.extend(point_views_of(&ds, &o, epoch, label).unwrap());
+        }
+    }
+    used.sort_unstable();
+    assert_eq!(used, (0..ds.len() as u32).collect::<Vec<_>>());
+    // Random mode differs between epochs but repeats patches across them.
+    let r = point_opts(2, ViewMode::Random);
+    let e0: Vec<Vec<u32>> = (0..50)
+        .map(|l| point_views_of(&ds, &r, 0, l).unwrap())
+        .collect();
+    let e1: Vec<Vec<u32>> = (0..50)
+        .map(|l| point_views_of(&ds, &r, 1, l).unwrap())
+        .collect();
+    assert_ne!(e0, e1);
+}
+
+#[test]
+fn a_point_stream_resumes_exactly() {
+    let dir = tempfile::tempdir().unwrap();
+    let ds = version(dir.path());
+    let o = point_opts(13, ViewMode::Cycle);
+    let t = topo(1, 10);
+    let mut l = StreamLoader::new(Arc::clone(&ds), o.clone(), t, 0, u8_loader()).unwrap();
+    l.set_epoch(3).unwrap();
+    let full: Vec<Vec<u32>> = l.map(|b| b.unwrap().indices).collect();
+    let mut first = StreamLoader::new(Arc::clone(&ds), o.clone(), t, 0, u8_loader()).unwrap();
+    first.set_epoch(3).unwrap();
+    let mut got: Vec<Vec<u32>> = first
+        .by_ref()
+        .take(11)
+        .map(|b| b.unwrap().indices)
+        .collect();
+    let state = first.state();
+    drop(first);
+    got.extend(
+        StreamLoader::resume(Arc::clone(&ds), &state, t, 0, u8_loader())
+            .unwrap()
+            .map(|b| b.unwrap().indices),
+    );
+    assert_eq!(got, full);
+    // Pad is refused for point streams (a label could repeat within an epoch).
+    let mut bad = o;
+    bad.tail = porepatch::stream::Tail::Pad;
+    assert!(StreamLoader::new(ds, bad, t, 0, u8_loader()).is_err());
 }

@@ -75,6 +75,7 @@ use super::{
 use crate::error::{Error, Result};
 use crate::load::View;
 use crate::rng::SplitMix64;
+use crate::stream::{capacity, groups};
 
 /// One batch for one rank.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -196,9 +197,10 @@ impl PointBatchSampler {
                 s.skipped += 1;
                 continue;
             };
-            s.capacity.push(capacity(&list, k));
+            let images: Vec<u32> = list.iter().map(|&(img, _)| img).collect();
+            s.capacity.push(capacity(&images, k));
             s.labels.push(label);
-            s.images.extend(list.iter().map(|&(img, _)| img));
+            s.images.extend(images);
             s.patches.extend(list.iter().map(|&(_, p)| p));
             s.offsets.push(s.patches.len());
         }
@@ -438,34 +440,12 @@ impl PointBatchSampler {
     /// HyNet: the t_e groups of eligible label e in `epoch`, concatenated (k patches each).
     fn groups(&self, e: u32, epoch: u64) -> Vec<u32> {
         let (patches, images) = self.label_patches(e);
-        let k = self.config.patches_per_label;
-        let t = self.capacity[e as usize] as usize;
         let key = derive_seed(
             self.config.seed,
             &[TAG_GROUPS, epoch, u64::from(self.labels[e as usize])],
         );
-        let mut rng = SplitMix64::new(key);
-        let mut runs = Vec::new();
-        let mut start = 0;
-        for len in run_lengths(images) {
-            runs.push(&patches[start..start + len]);
-            start += len;
-        }
-        shuffle(&mut runs, &mut rng);
-        let mut list = Vec::with_capacity(patches.len());
-        for run in runs {
-            let mut run = run.to_vec();
-            shuffle(&mut run, &mut rng);
-            list.extend_from_slice(&run[..run.len().min(t)]);
-        }
-        list.truncate(k * t);
-        let mut out = Vec::with_capacity(k * t);
-        for g in 0..t {
-            for j in 0..k {
-                out.push(list[g + j * t]);
-            }
-        }
-        out
+        let (k, t) = (self.config.patches_per_label, self.capacity[e as usize]);
+        groups(patches, images, k, t as usize, &mut SplitMix64::new(key))
     }
 
     /// HyNet: round r's order of eligible indices in `epoch` (cached: the last one computed).
@@ -521,31 +501,6 @@ impl PointBatchSampler {
         }
         order
     }
-}
-
-/// Runs of equal image ids: lengths, in order (`images` sorted).
-fn run_lengths(images: &[u32]) -> Vec<usize> {
-    let mut out = Vec::new();
-    let mut start = 0;
-    for i in 1..=images.len() {
-        if i == images.len() || images[i] != images[start] {
-            out.push(i - start);
-            start = i;
-        }
-    }
-    out
-}
-
-/// `max { t : Σ_m min(c_m, t) ≥ k·t }` for a list sorted by image.
-fn capacity(list: &[(u32, u32)], k: usize) -> u32 {
-    let images: Vec<u32> = list.iter().map(|&(img, _)| img).collect();
-    let counts = run_lengths(&images);
-    let mut t = 0usize;
-    // The slack Σ min(c, t) − k·t is concave in t and 0 at t = 0: feasible t form 0..=t*.
-    while counts.iter().map(|&c| c.min(t + 1)).sum::<usize>() >= k * (t + 1) {
-        t += 1;
-    }
-    t as u32
 }
 
 fn check_geometric(geo: &GeometricConfig) -> Result<()> {

@@ -9,6 +9,7 @@ use std::sync::mpsc::{sync_channel, Receiver, SyncSender};
 use std::sync::Arc;
 use std::thread::JoinHandle;
 
+use super::views::views_of;
 use super::{Cursor, EpochOrder, EpochPlan, Layout, StreamOptions, StreamState, Topology};
 use crate::error::{Error, Result};
 use crate::format::shard::ShardColumns;
@@ -46,7 +47,10 @@ pub struct StreamBatch {
     pub epoch: u64,
     /// Step within the epoch's plan (counted from the plan's start).
     pub step: u64,
-    /// Dataset indices, in order.
+    /// Patch stream: the label of each patch. Point stream: the B labels (distinct).
+    pub labels: Vec<u32>,
+    /// Dataset indices, in order. Point stream: patch-major, `indices[j·B + i]` is the j-th
+    /// view of `labels[i]` (so with k = 2, anchors = `indices[..B]`, positives = `indices[B..]`).
     pub indices: Vec<u32>,
     /// Their pixels, in the same order.
     pub data: BatchData,
@@ -123,6 +127,7 @@ impl Drop for Resident {
 /// A step whose shards are loaded.
 struct Job {
     step: u64,
+    labels: Vec<u32>,
     indices: Vec<u32>,
     shards: Vec<(usize, Arc<Resident>)>,
 }
@@ -192,7 +197,7 @@ impl StreamLoader {
                 return Err(Error::input("stream decode size", size, "must be 64 or 32"));
             }
         }
-        let layout = Arc::new(Layout::of(&ds, state.options.split)?);
+        let layout = Arc::new(Layout::for_options(&ds, &state.options)?);
         let plan = plan_for(
             &layout,
             &state.options,
@@ -437,14 +442,22 @@ fn load_step(
     step: u64,
 ) -> Result<Job> {
     let ds = &setup.dataset;
-    let indices: Vec<u32> = setup
+    let units: Vec<u32> = setup
         .plan
         .positions(setup.rank, step)
         .map(|p| cursor.index_at(p))
         .collect();
-    let mut needed: Vec<usize> = indices
+    let points = setup.plan.order().options().views > 0;
+    let first_patch = |u: u32| -> Result<usize> {
+        Ok(if points {
+            ds.patches_of(u)?.start as usize
+        } else {
+            u as usize
+        })
+    };
+    let mut needed: Vec<usize> = units
         .iter()
-        .map(|&i| ds.shard_of(i as usize))
+        .map(|&u| ds.shard_of(first_patch(u)?))
         .collect::<Result<_>>()?;
     needed.sort_unstable();
     needed.dedup();
@@ -452,30 +465,73 @@ fn load_step(
     for &s in &needed {
         let entry = match resident.get(&s) {
             Some(r) => Arc::clone(r),
-            None => {
-                let columns = ds.load_shard(s)?;
-                let first = ds.shard_range(s)?.start;
-                let stats = &setup.stats;
-                stats.loads.fetch_add(1, Ordering::Relaxed);
-                let now = stats.resident.fetch_add(1, Ordering::Relaxed) + 1;
-                stats.peak_resident.fetch_max(now, Ordering::Relaxed);
-                Arc::new(Resident {
-                    columns,
-                    first,
-                    stats: Arc::clone(stats),
-                })
-            }
+            None => load(setup, s)?,
         };
         shards.push((s, entry));
     }
     // Keep exactly this step's shards; steps in flight hold their own.
     resident.clear();
     resident.extend(shards.iter().map(|(s, r)| (*s, Arc::clone(r))));
+    let (labels, indices) = if points {
+        (units.clone(), point_views(setup, &units, &shards)?)
+    } else {
+        let labels = units
+            .iter()
+            .map(|&i| ds.label_of(i as usize))
+            .collect::<Result<_>>()?;
+        (labels, units)
+    };
     Ok(Job {
         step,
+        labels,
         indices,
         shards,
     })
+}
+
+/// Maps shard `s` for this pipeline, counting it as resident.
+fn load(setup: &Setup, s: usize) -> Result<Arc<Resident>> {
+    let ds = &setup.dataset;
+    let columns = ds.load_shard(s)?;
+    let first = ds.shard_range(s)?.start;
+    let stats = &setup.stats;
+    stats.loads.fetch_add(1, Ordering::Relaxed);
+    let now = stats.resident.fetch_add(1, Ordering::Relaxed) + 1;
+    stats.peak_resident.fetch_max(now, Ordering::Relaxed);
+    Ok(Arc::new(Resident {
+        columns,
+        first,
+        stats: Arc::clone(stats),
+    }))
+}
+
+/// A point stream's step: each label's k views (from its shard's image ids), patch-major.
+fn point_views(
+    setup: &Setup,
+    labels: &[u32],
+    shards: &[(usize, Arc<Resident>)],
+) -> Result<Vec<u32>> {
+    let ds = &setup.dataset;
+    let o = setup.plan.order().options();
+    let k = o.views as usize;
+    let mut indices = vec![0u32; labels.len() * k];
+    for (i, &label) in labels.iter().enumerate() {
+        let patches: Vec<u32> = ds.patches_of(label)?.collect();
+        let s = ds.shard_of(patches[0] as usize)?;
+        // Invariant: load_step loaded the shard of every label's first patch, and a label's
+        // patches never straddle shards (SPEC.md §3.2).
+        let (_, r) = shards.iter().find(|(n, _)| *n == s).expect("loaded");
+        let images: Vec<u32> = patches
+            .iter()
+            .map(|&p| r.columns.meta_of((p - r.first) as usize).image_id)
+            .collect();
+        let epoch = setup.plan.order().epoch();
+        let views = views_of(&patches, &images, k, o.view_mode, o.seed, epoch, label);
+        for (j, v) in views.into_iter().enumerate() {
+            indices[j * labels.len() + i] = v;
+        }
+    }
+    Ok(indices)
 }
 
 /// Decode thread: each job's pixels gathered (in parallel) into its batch.
@@ -517,6 +573,7 @@ fn decode(setup: &Setup, job: Job) -> Result<StreamBatch> {
     Ok(StreamBatch {
         epoch: setup.plan.order().epoch(),
         step: job.step,
+        labels: job.labels,
         indices: job.indices,
         data,
     })

@@ -60,12 +60,15 @@
 mod loader;
 mod order;
 mod state;
+mod views;
 
 use serde::{Deserialize, Serialize};
 
 pub use loader::{BatchData, Decode, LoaderOptions, LoaderStats, StreamBatch, StreamLoader};
 pub use order::{Cursor, EpochOrder, Layout};
 pub use state::{StreamState, STATE_FORMAT};
+pub use views::point_views_of;
+pub(crate) use views::{capacity, groups};
 
 use crate::error::{Error, Result};
 use crate::format::Split;
@@ -76,6 +79,11 @@ use std::sync::Arc;
 pub const TAG_STREAM_SHARDS: u64 = 16;
 /// Tag of the shuffle of one block: words `[TAG_STREAM_BLOCK, epoch, partition, block]`.
 pub const TAG_STREAM_BLOCK: u64 = 17;
+/// Tag of a point stream's random views of one label: words `[TAG_STREAM_VIEWS, epoch, label]`.
+pub const TAG_STREAM_VIEWS: u64 = 18;
+/// Tag of a point stream's groups of one label for one cycle of epochs: words
+/// `[TAG_STREAM_CYCLE, cycle, label]`.
+pub const TAG_STREAM_CYCLE: u64 = 19;
 
 /// Largest number of canonical partitions.
 pub const MAX_PARTITIONS: u32 = 1 << 16;
@@ -91,6 +99,19 @@ pub enum Tail {
     Drop,
     /// Repeat the first positions of the order (each sample at least once per epoch).
     Pad,
+}
+
+/// How a point stream picks a label's k views each epoch.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ViewMode {
+    /// HyNet/SOSNet: the label's patches form t groups of k from distinct images; epoch e uses
+    /// group e mod t, so each patch is used at most once per epoch and, over t consecutive
+    /// epochs, each grouped patch exactly once.
+    #[default]
+    Cycle,
+    /// HardNet: k patches at random each epoch (distinct images first).
+    Random,
 }
 
 /// The options that fix an epoch's order (part of the resume state).
@@ -113,6 +134,13 @@ pub struct StreamOptions {
     pub shuffle: bool,
     /// Only the subjects of this split (`None`: every subject).
     pub split: Option<Split>,
+    /// 0: a patch stream (a sample is a patch). k ≥ 2: a point stream (a sample is a label
+    /// with at least k patches, delivered as k views).
+    #[serde(default)]
+    pub views: u32,
+    /// How a point stream picks views.
+    #[serde(default)]
+    pub view_mode: ViewMode,
 }
 
 impl Default for StreamOptions {
@@ -125,6 +153,8 @@ impl Default for StreamOptions {
             tail: Tail::Drop,
             shuffle: true,
             split: None,
+            views: 0,
+            view_mode: ViewMode::Cycle,
         }
     }
 }
@@ -154,6 +184,20 @@ impl StreamOptions {
                 ));
             }
         }
+        if self.views == 1 || self.views > 1024 {
+            return Err(Error::input(
+                "stream option views",
+                self.views,
+                "must be 0 (patches) or 2..=1024 (views per point)",
+            ));
+        }
+        if self.views > 0 && self.tail == Tail::Pad {
+            return Err(Error::input(
+                "stream option tail",
+                "pad",
+                "a point stream uses each label at most once per epoch: use tail = drop",
+            ));
+        }
         Ok(())
     }
 
@@ -167,7 +211,7 @@ impl StreamOptions {
             .collect()
     }
 
-    fn fields(&self) -> [(&'static str, String); 7] {
+    fn fields(&self) -> [(&'static str, String); 9] {
         [
             ("seed", self.seed.to_string()),
             ("partitions", self.partitions.to_string()),
@@ -179,6 +223,8 @@ impl StreamOptions {
                 "split",
                 self.split.map_or("all", |s| s.as_str()).to_string(),
             ),
+            ("views", self.views.to_string()),
+            ("view_mode", format!("{:?}", self.view_mode).to_lowercase()),
         ]
     }
 }

@@ -10,12 +10,14 @@ use crate::format::{Split, VersionId};
 use crate::load::Dataset;
 use crate::rng::{derive_seed, shuffle, SplitMix64};
 
-/// The shards a stream reads, in manifest order: each shard's number and its patch range.
+/// The samples a stream reads, by shard in manifest order: patches (dataset indices), or for a
+/// point stream the labels with at least k patches. Consecutive entries of one shard move
+/// together.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct Layout {
     /// The version the shards belong to.
     pub version: VersionId,
-    /// `(shard number in the manifest, dataset indices it holds)`, manifest order, non-empty.
+    /// `(shard number in the manifest, samples it holds)`, manifest order, non-empty ranges.
     pub shards: Vec<(u32, Range<u32>)>,
 }
 
@@ -35,7 +37,39 @@ impl Layout {
         })
     }
 
-    /// Samples (patches) in the layout.
+    /// The layout `options` read from `ds`: [`Layout::of`] for a patch stream, the labels of
+    /// each shard with at least `views` patches for a point stream.
+    pub fn for_options(ds: &Dataset, options: &StreamOptions) -> Result<Layout> {
+        let patches = Self::of(ds, options.split)?;
+        if options.views == 0 {
+            return Ok(patches);
+        }
+        let k = options.views;
+        let mut shards = Vec::new();
+        for (s, range) in patches.shards {
+            let (first, last) = (
+                ds.label_of(range.start as usize)?,
+                ds.label_of(range.end as usize - 1)?,
+            );
+            let mut run: Option<Range<u32>> = None;
+            for label in first..=last {
+                let n = ds.patches_of(label)?.len() as u32;
+                match (&mut run, n >= k) {
+                    (Some(r), true) => r.end = label + 1,
+                    (None, true) => run = Some(label..label + 1),
+                    (Some(_), false) => shards.extend(run.take().map(|r| (s, r))),
+                    (None, false) => {}
+                }
+            }
+            shards.extend(run.map(|r| (s, r)));
+        }
+        Ok(Layout {
+            version: patches.version,
+            shards,
+        })
+    }
+
+    /// Samples in the layout.
     pub fn len(&self) -> u64 {
         self.shards
             .iter()

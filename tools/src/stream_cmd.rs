@@ -7,7 +7,7 @@ use std::sync::Arc;
 use clap::Args;
 use porepatch::format::Split;
 use porepatch::stream::{
-    EpochOrder, EpochPlan, Layout, StreamOptions, StreamState, Tail, Topology,
+    EpochOrder, EpochPlan, Layout, StreamOptions, StreamState, Tail, Topology, ViewMode,
 };
 use porepatch::{Dataset, Error, Result};
 
@@ -58,6 +58,13 @@ pub struct StreamOrderArgs {
     /// Only this split's subjects: train, test or holdout [default: all].
     #[arg(long)]
     split: Option<String>,
+    /// Point stream: k views per sample (a sample is then a label; 0 = patches) [default: 0].
+    #[arg(long)]
+    views: Option<u32>,
+    /// Point stream views: cycle (HyNet: each patch once per cycle of epochs) or random
+    /// (HardNet) [default: cycle].
+    #[arg(long)]
+    view_mode: Option<String>,
     /// Steps in flight per consumer, for the residency bound printed on stderr.
     #[arg(long, default_value_t = 5)]
     lookahead: u64,
@@ -97,6 +104,22 @@ impl StreamOrderArgs {
                 })?),
             };
         }
+        if let Some(v) = self.views {
+            o.views = v;
+        }
+        if let Some(m) = &self.view_mode {
+            o.view_mode = match m.as_str() {
+                "cycle" => ViewMode::Cycle,
+                "random" => ViewMode::Random,
+                other => {
+                    return Err(Error::input(
+                        "--view-mode",
+                        other,
+                        "must be cycle or random",
+                    ))
+                }
+            };
+        }
         o.check()?;
         Ok(o)
     }
@@ -126,7 +149,8 @@ fn read_state(text: &str) -> Result<StreamState> {
     StreamState::from_json(&body)
 }
 
-/// Prints `position index rank worker` for every position the topology consumes.
+/// Prints `position index rank worker` for every position the topology consumes (`index` is
+/// the label for a point stream).
 pub fn run(args: &StreamOrderArgs) -> Result<()> {
     let store = stores::open(&args.store)?;
     let ds = Dataset::open(&store, &args.reference)?;
@@ -144,7 +168,7 @@ pub fn run(args: &StreamOrderArgs) -> Result<()> {
         workers: args.workers.max(1),
         batch_size: args.batch_size,
     };
-    let layout = Layout::of(&ds, options.split)?;
+    let layout = Layout::for_options(&ds, &options)?;
     let order = Arc::new(EpochOrder::new(&layout, &options, epoch)?);
     let plan = EpochPlan::new(Arc::clone(&order), topology, start)?;
     eprintln!(
