@@ -203,6 +203,43 @@ pub fn from_batch(
     Ok((all.narrow(0, 0, b), all.narrow(0, b, b)))
 }
 
+/// A streamed batch ([`crate::stream::StreamBatch`]) as `[n, 1, S, S]` on `device`: `u8` with
+/// S = 64 or `f32` with the loader's size (one copy into the tensor's storage). For a point
+/// stream with k views, `t.chunk(k, 0)` gives the k views of the batch's labels, row i of each
+/// showing `batch.labels[i]`.
+pub fn from_stream_batch(batch: &crate::stream::StreamBatch, device: Device) -> Result<Tensor> {
+    use crate::stream::BatchData;
+    let n = batch.indices.len();
+    let side = |values: usize| -> Result<i64> {
+        match values.checked_div(n) {
+            Some(4096) => Ok(64),
+            Some(1024) => Ok(32),
+            _ => Err(Error::input(
+                "stream batch pixels",
+                format!("{values} values for {n} patches"),
+                "must be 32×32 or 64×64 per patch",
+            )),
+        }
+    };
+    let t = match &batch.data {
+        BatchData::U8(v) => {
+            let s = side(v.len())?;
+            fill_cpu::<u8>([n as i64, 1, s, s], |out| {
+                out.copy_from_slice(v);
+                Ok(())
+            })?
+        }
+        BatchData::F32(v) => {
+            let s = side(v.len())?;
+            fill_cpu::<f32>([n as i64, 1, s, s], |out| {
+                out.copy_from_slice(v);
+                Ok(())
+            })?
+        }
+    };
+    to_device(t, device)
+}
+
 /// Checks that `a` and `p` are float `[B, D]` descriptor matrices of one shape with B ≥ 2 on one
 /// device; returns B.
 fn check_pair(what: &str, a: &Tensor, p: &Tensor) -> Result<i64> {

@@ -21,7 +21,7 @@ import os
 import sys
 
 GROUPS = ["single", "gather_u8", "gather_f32_32", "to_f32_32", "sequential", "open", "push", "pull",
-          "first_epoch"]
+          "first_epoch", "stream_f32", "stream_ram", "stream_remote"]
 FUNCTIONS = ("mmap", "ram")
 # Groups whose two functions are named otherwise: (measured, baseline).
 PAIRS = {
@@ -32,9 +32,13 @@ PAIRS = {
     "push": ("porepatch", "object_store"),
     "pull": ("porepatch", "object_store"),
     "first_epoch": ("remote", "local"),
+    # `cargo bench --bench stream`: patches/s of one streamed epoch against random access.
+    "stream_f32": ("stream", "gather"),
+    "stream_ram": ("stream", "ram"),
+    "stream_remote": ("cold", "warm"),
 }
-# The target applies to the batch gathers.
-TARGETED = {"gather_u8", "gather_f32_32"}
+# The targets apply to the batch gathers and to streaming against random access (0.9).
+TARGETED = {"gather_u8", "gather_f32_32", "stream_f32"}
 
 
 def default_dir():

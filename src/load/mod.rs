@@ -296,6 +296,11 @@ impl Dataset {
     }
 
     fn map_shard(&self, s: usize) -> Result<ShardColumns> {
+        self.map_shard_with(s, false)
+    }
+
+    /// Maps shard `s`; `populate` pre-faults the whole mapping (a reader about to read all of it).
+    pub(crate) fn map_shard_with(&self, s: usize, populate: bool) -> Result<ShardColumns> {
         let r = &self.manifest.shards[s];
         let obj = ObjectRef {
             id: r.id,
@@ -306,7 +311,7 @@ impl Dataset {
             Residency::Mmap => {
                 let file = self.store.raw_file(&obj, self.options.verify_shards)?;
                 let path = file.path().to_path_buf();
-                (map_file(file, r.raw_size, &r.id)?, path)
+                (map_file(file, r.raw_size, &r.id, populate)?, path)
             }
             Residency::Memory => {
                 // Hash the bytes served, not the file: it may change after it is read.
@@ -517,15 +522,25 @@ impl AsRef<[u8]> for MappedObject {
     }
 }
 
-fn map_file(object: crate::store::LocalObject, raw_size: u64, id: &VersionId) -> Result<Bytes> {
+fn map_file(
+    object: crate::store::LocalObject,
+    raw_size: u64,
+    id: &VersionId,
+    populate: bool,
+) -> Result<Bytes> {
     let path = object.path();
     let file = File::open(path).map_err(|e| Error::io(path, e))?;
+    let mut options = memmap2::MmapOptions::new();
+    if populate {
+        // Fault every page in now (one call) rather than one fault per patch read later.
+        options.populate();
+    }
     // SAFETY: objects are immutable once published (written to a temp file, then renamed),
     // and this crate never writes to an object path again except to replace a damaged file by
     // rename, which leaves this mapping's inode untouched. A third party truncating or
     // rewriting the file breaks the contract documented on `Residency` (SPEC.md §6), which
     // offers `Residency::Memory` for stores that others may modify.
-    let mmap = unsafe { memmap2::Mmap::map(&file) }.map_err(|e| Error::io(path, e))?;
+    let mmap = unsafe { options.map(&file) }.map_err(|e| Error::io(path, e))?;
     if mmap.len() as u64 != raw_size {
         return Err(Error::SizeMismatch {
             id: id.to_hex(),

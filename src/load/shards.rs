@@ -52,12 +52,13 @@ impl Dataset {
 
     /// Shard `s`, checked as on first use, without keeping it in the dataset: a shard the
     /// dataset has already mapped is shared; otherwise the returned columns own the only
-    /// mapping (and, for a remote store, the pin on the cache entry).
+    /// mapping (and, for a remote store, the pin on the cache entry), with every page faulted
+    /// in up front (the caller is about to read the whole shard).
     pub fn load_shard(&self, s: usize) -> Result<ShardColumns> {
         self.check_shard(s)?;
         match self.shards[s].get() {
             Some(columns) => Ok(columns.clone()),
-            None => self.map_shard(s),
+            None => self.map_shard_with(s, true),
         }
     }
 }

@@ -6,7 +6,7 @@
 use std::collections::HashMap;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc::{sync_channel, Receiver, SyncSender};
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 
 use super::views::views_of;
@@ -144,8 +144,16 @@ pub struct StreamLoader {
     /// Steps of `plan` the consumer has taken.
     taken: u64,
     stats: Arc<LoaderStats>,
+    pool: BufferPool,
     pipeline: Option<Pipeline>,
 }
+
+/// Pixel buffers handed back with [`StreamLoader::recycle`], reused by the decoder (a fresh
+/// buffer costs a page-faulting, zeroing allocation as large as the batch).
+type BufferPool = Arc<Mutex<Vec<BatchData>>>;
+
+/// Buffers kept for reuse: the batches in flight.
+const POOL_BUFFERS: usize = 4;
 
 impl std::fmt::Debug for StreamLoader {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -215,6 +223,7 @@ impl StreamLoader {
             plan,
             taken: 0,
             stats: Arc::new(LoaderStats::default()),
+            pool: BufferPool::default(),
             pipeline: None,
         };
         me.check_cache()?;
@@ -258,6 +267,16 @@ impl StreamLoader {
     /// steps in flight).
     pub fn resident_bound(&self) -> u64 {
         self.plan.resident_shards(self.loader.steps_in_flight())
+    }
+
+    /// Hands a consumed batch's pixel buffer back for reuse (optional; saves an allocation
+    /// and a page-faulting zero fill per batch).
+    pub fn recycle(&self, batch: StreamBatch) {
+        if let Ok(mut pool) = self.pool.lock() {
+            if pool.len() < POOL_BUFFERS {
+                pool.push(batch.data);
+            }
+        }
     }
 
     /// The pipeline's counters.
@@ -306,6 +325,7 @@ impl StreamLoader {
             first_step: self.taken,
             decode: self.loader.decode,
             stats: Arc::clone(&self.stats),
+            pool: Arc::clone(&self.pool),
         };
         self.pipeline
             .get_or_insert_with(|| Pipeline::start(setup, self.loader.prefetch))
@@ -364,6 +384,34 @@ struct Setup {
     first_step: u64,
     decode: Decode,
     stats: Arc<LoaderStats>,
+    pool: BufferPool,
+}
+
+impl Setup {
+    /// A recycled buffer of the wanted kind, or a new one; `len` values long.
+    fn buffer_u8(&self, len: usize) -> Vec<u8> {
+        let mut v = match self.take(|d| matches!(d, BatchData::U8(_))) {
+            Some(BatchData::U8(v)) => v,
+            _ => Vec::new(),
+        };
+        v.resize(len, 0);
+        v
+    }
+
+    fn buffer_f32(&self, len: usize) -> Vec<f32> {
+        let mut v = match self.take(|d| matches!(d, BatchData::F32(_))) {
+            Some(BatchData::F32(v)) => v,
+            _ => Vec::new(),
+        };
+        v.resize(len, 0.0);
+        v
+    }
+
+    fn take(&self, kind: impl Fn(&BatchData) -> bool) -> Option<BatchData> {
+        let mut pool = self.pool.lock().ok()?;
+        let at = pool.iter().position(kind)?;
+        Some(pool.swap_remove(at))
+    }
 }
 
 /// The two threads of one epoch; dropping it stops and joins them.
@@ -560,12 +608,12 @@ fn decode(setup: &Setup, job: Job) -> Result<StreamBatch> {
     let n = job.indices.len();
     let data = match setup.decode {
         Decode::U8 => {
-            let mut out = vec![0u8; n * PATCH_BYTES];
+            let mut out = setup.buffer_u8(n * PATCH_BYTES);
             gather_from(source, &job.indices, &mut out)?;
             BatchData::U8(out)
         }
         Decode::F32 { size, normalize } => {
-            let mut out = vec![0f32; n * size * size];
+            let mut out = setup.buffer_f32(n * size * size);
             gather_f32_from(source, &job.indices, size, normalize, &mut out)?;
             BatchData::F32(out)
         }

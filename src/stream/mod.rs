@@ -5,7 +5,9 @@
 //! of the number of nodes, ranks or workers, of timing, or of shared memory. Every consumer
 //! computes its own slice; nothing is coordinated, so nothing can race or hang.
 //!
-//! # The epoch order (normative: reimplement from this)
+//! # The epoch order
+//!
+//! SPEC.md §9 is the normative text (with point streams and the state's JSON); in short:
 //!
 //! Randomness is [`SplitMix64`](crate::rng::SplitMix64) keyed by
 //! [`derive_seed`](crate::rng::derive_seed) and the forward Fisher–Yates
