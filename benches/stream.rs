@@ -151,8 +151,12 @@ fn remote_group(c: &mut Criterion, local: &Store, dir: &Path) {
     let bucket = remote_common::new_bucket("stream-bench");
     let url = format!("s3://{bucket}/pp");
     let warm_cache = dir.join("warm-cache");
-    let push = Store::create_with(&url, Encoding::Zstd, &remote_common::s3_options(&warm_cache))
-        .expect("remote store");
+    let push = Store::create_with(
+        &url,
+        Encoding::Zstd,
+        &remote_common::s3_options(&warm_cache),
+    )
+    .expect("remote store");
     transfer(local, &push, &[], &TransferOptions::default(), &NoProgress).expect("push");
     let open = |cache: &Path| {
         let store = Store::open_with(&url, &remote_common::s3_options(cache)).expect("open");
@@ -187,7 +191,13 @@ fn bench(c: &mut Criterion) {
     let dir = tempfile::tempdir().expect("temp dir");
     let local = version(&dir.path().join("local"), env_patches());
     let ds = Arc::new(Dataset::open(&local, "main").expect("open"));
-    let shard = ds.manifest().shards.iter().map(|s| s.raw_size).max().unwrap_or(0);
+    let shard = ds
+        .manifest()
+        .shards
+        .iter()
+        .map(|s| s.raw_size)
+        .max()
+        .unwrap_or(0);
     let probe = StreamLoader::new(
         Arc::clone(&ds),
         options(),
@@ -212,7 +222,10 @@ fn bench(c: &mut Criterion) {
     );
     local_groups(c, &ds);
     remote_group(c, &local, dir.path());
-    eprintln!("peak RSS of the bench process: {:.1} MiB", peak_rss_kib() as f64 / 1024.0);
+    eprintln!(
+        "peak RSS of the bench process: {:.1} MiB",
+        peak_rss_kib() as f64 / 1024.0
+    );
 }
 
 criterion_group! {

@@ -17,6 +17,10 @@
 //!   `--input-size 32|64` [32], `--device cpu|cuda|cuda:N` [CUDA when available],
 //!   `--threads N` [libtorch's default; 1 is often faster on a busy or 2-core machine, where
 //!   libtorch's OpenMP pool competes with rayon], `--out FILE` [model.pt].
+//! * `--stream`: take batches from `porepatch::stream` instead (a point stream of the train
+//!   split, 2 views per point, cycle mode: prefetched shards, works on `s3://…` stores through the
+//!   cache); `--resume STATE.json` continues a stopped run exactly, and `--save-state FILE`
+//!   [stream-state.json] writes where the run stopped.
 //!
 //! Batches are HyNet-style point batches (B distinct 3D points × 2 patches from distinct images)
 //! from the train split (`porepatch::sample::PointBatchSampler`); the loss takes the hardest
@@ -34,9 +38,12 @@ use porepatch::describe::torchscript::TorchScriptDescriptor;
 use porepatch::describe::{Descriptor, ModelOptions};
 use porepatch::eval::{evaluate_dataset, EvalOptions, PairSet};
 use porepatch::sample::{PointBatchSampler, SamplerConfig};
+use porepatch::stream::{LoaderOptions, StreamLoader, StreamOptions, StreamState, Topology};
 use porepatch::synth::{generate_workspace, SynthOptions};
 use porepatch::tensor::net::{export_torchscript, L2Net, L2NetConfig};
-use porepatch::tensor::{from_batch, hardest_negative_loss, parse_device, LossConfig, PatchFormat};
+use porepatch::tensor::{
+    from_batch, from_stream_batch, hardest_negative_loss, parse_device, LossConfig, PatchFormat,
+};
 use porepatch::{Dataset, NoProgress, Normalize, RefExpect, Store};
 use tch::nn::{self, ModuleT, OptimizerConfig};
 
@@ -56,6 +63,9 @@ struct Args {
     device: Option<String>,
     threads: Option<i32>,
     out: PathBuf,
+    stream: bool,
+    resume: Option<PathBuf>,
+    save_state: PathBuf,
 }
 
 fn parse_args() -> AnyResult<Args> {
@@ -74,6 +84,9 @@ fn parse_args() -> AnyResult<Args> {
         device: None,
         threads: None,
         out: PathBuf::from("model.pt"),
+        stream: false,
+        resume: None,
+        save_state: PathBuf::from("stream-state.json"),
     };
     let mut it = std::env::args().skip(1);
     while let Some(arg) = it.next() {
@@ -90,8 +103,11 @@ fn parse_args() -> AnyResult<Args> {
             "--device" => a.device = Some(value()?),
             "--threads" => a.threads = Some(value()?.parse()?),
             "--out" => a.out = PathBuf::from(value()?),
+            "--stream" => a.stream = true,
+            "--resume" => a.resume = Some(PathBuf::from(value()?)),
+            "--save-state" => a.save_state = PathBuf::from(value()?),
             "-h" | "--help" => {
-                println!("usage: train_hardnet STORE REF [--demo] [--steps N] [--batch B] [--lr X] [--seed S] [--width W] [--dim D] [--input-size 32|64] [--device DEV] [--threads N] [--out FILE]");
+                println!("usage: train_hardnet STORE REF [--demo] [--steps N] [--batch B] [--lr X] [--seed S] [--width W] [--dim D] [--input-size 32|64] [--device DEV] [--threads N] [--out FILE] [--stream [--resume STATE] [--save-state FILE]]");
                 std::process::exit(0);
             }
             s if s.starts_with("--") => return Err(format!("unknown option {s}").into()),
@@ -139,6 +155,101 @@ fn build_demo(store: &Store, reference: &str, seed: u64) -> AnyResult<()> {
     Ok(())
 }
 
+/// Where batches come from: the random-access sampler, or a stream.
+enum Batches {
+    Sampler {
+        sampler: Box<PointBatchSampler>,
+        per_epoch: usize,
+        step: usize,
+    },
+    Stream(Box<StreamLoader>),
+}
+
+impl Batches {
+    fn new(ds: &Dataset, args: &Args, format: PatchFormat) -> AnyResult<Self> {
+        if !args.stream {
+            let config = SamplerConfig {
+                labels_per_batch: args.batch,
+                seed: args.seed,
+                ..Default::default()
+            };
+            let sampler = PointBatchSampler::new(&ds.train(), config)?;
+            let per_epoch = sampler.batches_per_epoch();
+            if per_epoch == 0 {
+                return Err(format!(
+                    "the train split has fewer than {} usable labels",
+                    args.batch
+                )
+                .into());
+            }
+            return Ok(Batches::Sampler {
+                sampler: Box::new(sampler),
+                per_epoch,
+                step: 0,
+            });
+        }
+        let ds = std::sync::Arc::new(Dataset::open(ds.store(), &ds.id().to_hex())?);
+        let mut options = StreamOptions::seeded(args.seed);
+        options.views = 2;
+        options.split = Some(porepatch::format::Split::Train);
+        let mut lo = LoaderOptions::default();
+        if let PatchFormat::F32 { size, normalize } = format {
+            lo.decode = porepatch::stream::Decode::F32 { size, normalize };
+        }
+        let topology = Topology::single(args.batch as u32);
+        let state = match &args.resume {
+            Some(path) => StreamState::from_json(&std::fs::read_to_string(path)?)?,
+            None => StreamState::start(ds.id(), options, 0),
+        };
+        let loader = StreamLoader::resume(ds, &state, topology, 0, lo)?;
+        if loader.plan().steps() == 0 && state.samples_seen == 0 {
+            return Err(format!(
+                "the train split has fewer than {} usable labels",
+                args.batch
+            )
+            .into());
+        }
+        Ok(Batches::Stream(Box::new(loader)))
+    }
+
+    /// The next step's epoch, anchors and positives.
+    fn next(
+        &mut self,
+        ds: &Dataset,
+        format: PatchFormat,
+        device: tch::Device,
+    ) -> AnyResult<(u64, tch::Tensor, tch::Tensor)> {
+        match self {
+            Batches::Sampler {
+                sampler,
+                per_epoch,
+                step,
+            } => {
+                let epoch = (*step / *per_epoch) as u64;
+                let batch = sampler.batch(epoch, *step % *per_epoch)?;
+                *step += 1;
+                let (a, p) = from_batch(ds, &batch, format, device)?;
+                Ok((epoch, a, p))
+            }
+            Batches::Stream(loader) => loop {
+                match loader.next() {
+                    Some(batch) => {
+                        let batch = batch?;
+                        let epoch = batch.epoch;
+                        let views = from_stream_batch(&batch, device)?.chunk(2, 0);
+                        loader.recycle(batch);
+                        return Ok((epoch, views[0].shallow_clone(), views[1].shallow_clone()));
+                    }
+                    None => {
+                        let next = loader.epoch() + 1;
+                        loader.set_epoch(next)?;
+                    }
+                }
+            },
+        }
+    }
+}
+
 fn main() -> AnyResult<()> {
     let args = parse_args()?;
     let store = Store::open_or_create(&args.store)?;
@@ -166,44 +277,34 @@ fn main() -> AnyResult<()> {
         ..Default::default()
     };
     let net = L2Net::new(&vs.root(), config)?;
-    let sampler = PointBatchSampler::new(
-        &ds.train(),
-        SamplerConfig {
-            labels_per_batch: args.batch,
-            seed: args.seed,
-            ..Default::default()
-        },
-    )?;
-    let per_epoch = sampler.batches_per_epoch();
-    if per_epoch == 0 {
-        return Err(format!(
-            "the train split has fewer than {} usable labels",
-            args.batch
-        )
-        .into());
-    }
     let mut opt = nn::Adam::default().build(&vs, args.lr)?;
     let format = PatchFormat::F32 {
         size: args.input_size,
         normalize: Normalize::PerPatch,
     };
+    let mut batches = Batches::new(&ds, &args, format)?;
     let loss_config = LossConfig::default();
     let start = Instant::now();
     for step in 0..args.steps {
-        let batch = sampler.batch((step / per_epoch) as u64, step % per_epoch)?;
-        let (anchors, positives) = from_batch(&ds, &batch, format, device)?;
+        let (epoch, anchors, positives) = batches.next(&ds, format, device)?;
         let da = net.forward_t(&anchors, true);
         let dp = net.forward_t(&positives, true);
         let loss = hardest_negative_loss(&da, &dp, &loss_config)?;
         opt.backward_step(&loss);
         if step % 25 == 0 || step + 1 == args.steps {
             println!(
-                "step {step:5}  epoch {:3}  loss {:.4}  {:.1?}",
-                step / per_epoch,
+                "step {step:5}  epoch {epoch:3}  loss {:.4}  {:.1?}",
                 loss.double_value(&[]),
                 start.elapsed()
             );
         }
+    }
+    if let Batches::Stream(loader) = &batches {
+        std::fs::write(&args.save_state, loader.state().to_json())?;
+        println!(
+            "stream state saved to {} (continue with --resume)",
+            args.save_state.display()
+        );
     }
 
     export_torchscript(&net, device, &args.out)?;

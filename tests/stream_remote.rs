@@ -152,3 +152,54 @@ fn an_epoch_streams_through_faults_within_a_cache_of_a_few_shards() {
         "{err}"
     );
 }
+
+#[test]
+fn a_download_that_fails_after_its_retries_is_an_error_naming_the_shard() {
+    let dir = tempfile::tempdir().unwrap();
+    let local = local_version(&dir.path().join("local"));
+    let bucket = remote_common::new_bucket("stream-fail");
+    let url = format!("s3://{bucket}/pp");
+    let direct = Store::create_with(
+        &url,
+        Encoding::Zstd,
+        &remote_common::s3_options(&dir.path().join("push-cache")),
+    )
+    .unwrap();
+    transfer(
+        local.store(),
+        &direct,
+        &[],
+        &TransferOptions::default(),
+        &NoProgress,
+    )
+    .unwrap();
+    let proxy = FaultProxy::start(remote_common::s3_endpoint(), Plan::none());
+    let options = remote_common::s3_options_via(&proxy.endpoint, &dir.path().join("cache"))
+        .setting("retries", "1")
+        .setting("retry_timeout_s", "2")
+        .setting("timeout", "2s");
+    let remote = Store::open_with(&url, &options).unwrap();
+    let ds = Arc::new(Dataset::open(&remote, "main").unwrap());
+    // From now on every GET fails: the first shard download cannot succeed.
+    proxy.set_plan(Plan {
+        fault: Fault::Unavailable,
+        every: 1,
+        after: 0,
+        method: Some("GET"),
+    });
+    let mut lo = LoaderOptions::default();
+    lo.decode = Decode::U8;
+    let mut loader =
+        StreamLoader::new(ds, StreamOptions::seeded(1), Topology::single(16), 0, lo).unwrap();
+    let err = loader
+        .next()
+        .expect("a result, not the end")
+        .unwrap_err()
+        .to_string();
+    let named = local
+        .manifest()
+        .shards
+        .iter()
+        .any(|s| err.contains(&s.id.to_hex()[2..]));
+    assert!(named, "{err}");
+}

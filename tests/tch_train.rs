@@ -415,10 +415,22 @@ fn fpr95(ds: &Dataset, model: &dyn Descriptor) -> f64 {
     fpr_at_recall(&distances, &is_match, 0.95, Compat::Exact).unwrap()
 }
 
-#[test]
-fn hardnet_training_lowers_fpr95_and_round_trips_through_torchscript() {
-    let dir = tempfile::tempdir().unwrap();
-    let ds = real_version(dir.path());
+/// A small L2Net trained for `steps` steps on the batches `next(step)` gives: FPR95 before and
+/// after, the network (with its variables) and the trained TorchScript export.
+struct Trained {
+    before: f64,
+    after: f64,
+    net: L2Net,
+    _vs: nn::VarStore,
+    model: TorchScriptDescriptor,
+}
+
+fn train(
+    dir: &Path,
+    ds: &Dataset,
+    steps: usize,
+    mut next: impl FnMut(usize) -> (Tensor, Tensor),
+) -> Trained {
     // One intra-op thread: deterministic, and far faster than libtorch's default pool on a
     // loaded 2-core CI machine (OpenMP spinning against rayon and other test binaries).
     tch::set_num_threads(1);
@@ -434,32 +446,14 @@ fn hardnet_training_lowers_fpr95_and_round_trips_through_torchscript() {
         input_size: 32,
         device: Some("cpu".into()),
     };
-
-    let untrained_path = dir.path().join("untrained.pt");
+    let untrained_path = dir.join("untrained.pt");
     export_torchscript(&net, Device::Cpu, &untrained_path).unwrap();
     let untrained = TorchScriptDescriptor::load(&untrained_path, &opts).unwrap();
     assert_eq!(untrained.dim(), 32);
-    let before = fpr95(&ds, &untrained);
-
-    let sampler_config = SamplerConfig {
-        labels_per_batch: 64,
-        seed: 1,
-        ..Default::default()
-    };
-    let sampler = PointBatchSampler::new(&ds.train(), sampler_config).unwrap();
-    let per_epoch = sampler.batches_per_epoch();
-    assert!(per_epoch >= 2, "{per_epoch} batches per epoch");
+    let before = fpr95(ds, &untrained);
     let mut opt = nn::Adam::default().build(&vs, 0.01).unwrap();
-    let format = PatchFormat::F32 {
-        size: 32,
-        normalize: Normalize::PerPatch,
-    };
-    let steps = 100;
     for step in 0..steps {
-        let batch = sampler
-            .batch((step / per_epoch) as u64, step % per_epoch)
-            .unwrap();
-        let (a, p) = from_batch(&ds, &batch, format, Device::Cpu).unwrap();
+        let (a, p) = next(step);
         let loss = hardest_negative_loss(
             &net.forward_t(&a, true),
             &net.forward_t(&p, true),
@@ -468,17 +462,49 @@ fn hardnet_training_lowers_fpr95_and_round_trips_through_torchscript() {
         .unwrap();
         opt.backward_step(&loss);
     }
-
-    let trained_path = dir.path().join("trained.pt");
+    let trained_path = dir.join("trained.pt");
     export_torchscript(&net, Device::Cpu, &trained_path).unwrap();
-    let trained = TorchScriptDescriptor::load(&trained_path, &opts).unwrap();
-    let after = fpr95(&ds, &trained);
+    let model = TorchScriptDescriptor::load(&trained_path, &opts).unwrap();
+    let after = fpr95(ds, &model);
     eprintln!("FPR95 untrained {before:.4}, trained {after:.4} ({steps} steps)");
     assert!(after < before, "training did not help: {before} → {after}");
     assert!(
         after < 0.5 * before,
         "training helped too little: {before} → {after}"
     );
+    Trained {
+        before,
+        after,
+        net,
+        _vs: vs,
+        model,
+    }
+}
+
+#[test]
+fn hardnet_training_lowers_fpr95_and_round_trips_through_torchscript() {
+    let dir = tempfile::tempdir().unwrap();
+    let ds = real_version(dir.path());
+    let sampler_config = SamplerConfig {
+        labels_per_batch: 64,
+        seed: 1,
+        ..Default::default()
+    };
+    let sampler = PointBatchSampler::new(&ds.train(), sampler_config).unwrap();
+    let per_epoch = sampler.batches_per_epoch();
+    assert!(per_epoch >= 2, "{per_epoch} batches per epoch");
+    let format = PatchFormat::F32 {
+        size: 32,
+        normalize: Normalize::PerPatch,
+    };
+    let t = train(dir.path(), &ds, 100, |step| {
+        let batch = sampler
+            .batch((step / per_epoch) as u64, step % per_epoch)
+            .unwrap();
+        from_batch(&ds, &batch, format, Device::Cpu).unwrap()
+    });
+    let (net, trained) = (&t.net, &t.model);
+    assert!(t.after < t.before);
 
     // Round trip: the loaded module gives the in-memory network's outputs (eval mode).
     let test: Vec<u32> = ds.test().indices().step_by(7).take(300).collect();
@@ -494,4 +520,44 @@ fn hardnet_training_lowers_fpr95_and_round_trips_through_torchscript() {
         .map(|(a, b)| (a - b).abs())
         .fold(0f32, f32::max);
     assert!(worst < 1e-5, "TorchScript output differs by {worst}");
+}
+
+#[test]
+fn streamed_hardnet_training_lowers_fpr95() {
+    use porepatch::stream::{LoaderOptions, StreamLoader, StreamOptions, Topology};
+    use porepatch::tensor::from_stream_batch;
+    let dir = tempfile::tempdir().unwrap();
+    let ds = real_version(dir.path());
+    let shared = std::sync::Arc::new(Dataset::open(ds.store(), "demo").unwrap());
+    let mut options = StreamOptions::seeded(1);
+    options.views = 2;
+    options.split = Some(porepatch::format::Split::Train);
+    let mut loader = StreamLoader::new(
+        shared,
+        options,
+        Topology::single(64),
+        0,
+        LoaderOptions::default(),
+    )
+    .unwrap();
+    assert!(
+        loader.plan().steps() >= 2,
+        "{} steps per epoch",
+        loader.plan().steps()
+    );
+    let t = train(dir.path(), &ds, 100, |_| loop {
+        match loader.next() {
+            Some(batch) => {
+                let batch = batch.unwrap();
+                let views = from_stream_batch(&batch, Device::Cpu).unwrap().chunk(2, 0);
+                loader.recycle(batch);
+                return (views[0].shallow_clone(), views[1].shallow_clone());
+            }
+            None => {
+                let next = loader.epoch() + 1;
+                loader.set_epoch(next).unwrap();
+            }
+        }
+    });
+    assert!(t.after < t.before);
 }
