@@ -424,7 +424,7 @@ struct Pipeline {
 impl Pipeline {
     fn start(setup: Setup, prefetch: usize) -> Self {
         let (job_tx, job_rx) = sync_channel::<Result<Job>>(prefetch);
-        let (batch_tx, batch_rx) = sync_channel::<Result<StreamBatch>>(1);
+        let (batch_tx, batch_rx) = sync_channel::<Result<StreamBatch>>(0);
         let stop = Arc::new(AtomicBool::new(false));
         let setup = Arc::new(setup);
         let fetch = {

@@ -28,13 +28,13 @@
 //!    `shuffle`, the elements of block b are shuffled with
 //!    `SplitMix64(derive_seed(seed, [17, epoch, c, b]))`. P_c = its blocks in order.
 //! 5. **Global order.** Position p ∈ [0, C·L): chunk q = ⌊p / u⌋, partition c = q mod C, index
-//!    i = ⌊q / C⌋·u + (p mod u); G[p] = P_c[i]. So consecutive chunks of u positions cycle
+//!    i = ⌊q / C⌋·u + (p mod u); `G[p] = P_c[i]`. So consecutive chunks of u positions cycle
 //!    through the partitions.
 //! 6. **Consumers.** A [`Topology`] (W ranks × K workers, per-rank batch b) resuming at
 //!    `start` (= `samples_seen`, 0 for a fresh epoch) runs S = ⌊(C·L − start) / (W·b)⌋ steps
 //!    (drop) or ⌈…⌉ (pad; 0 when start ≥ C·L). At step t, rank r takes positions
 //!    `start + t·W·b + r·b + j`, j ∈ [0, b), in that order; a position p ≥ C·L reads
-//!    G[p − C·L] (pad). Worker w of a rank produces its steps t ≡ w (mod K) (the order a
+//!    `G[p − C·L]` (pad). Worker w of a rank produces its steps t ≡ w (mod K) (the order a
 //!    PyTorch DataLoader yields them in).
 //!
 //! # Guarantees, by construction
