@@ -9,7 +9,8 @@
 //! - `stream_remote`: one epoch streamed from moto's S3 server on loopback (zstd store),
 //!   `cold` (a fresh cache directory each iteration) against `warm` (a cache that holds it).
 //!
-//! It prints the peak resident shards, peak cache bytes and the process's peak RSS.
+//! It prints the peak resident shards and the process's peak RSS. `POREPATCH_BENCH_REMOTE=0`
+//! skips the S3 group.
 //! `POREPATCH_BENCH_PATCHES` patches (default 65,536 = 256 MiB of pixels, 16 shards);
 //! `python3 tools/bench-ratios.py` prints each pair's ratio.
 //!
@@ -221,7 +222,10 @@ fn bench(c: &mut Criterion) {
         (bound * shard) as f64 / (1 << 20) as f64,
     );
     local_groups(c, &ds);
-    remote_group(c, &local, dir.path());
+    // POREPATCH_BENCH_REMOTE=0 skips the S3 group (and its upload) for local measurements.
+    if std::env::var("POREPATCH_BENCH_REMOTE").as_deref() != Ok("0") {
+        remote_group(c, &local, dir.path());
+    }
     eprintln!(
         "peak RSS of the bench process: {:.1} MiB",
         peak_rss_kib() as f64 / 1024.0
