@@ -50,6 +50,12 @@ impl Dataset {
             .map(|row| row.split)
     }
 
+    /// Shard `s`, mapped into the dataset and kept there (as random access does), shared.
+    pub fn kept_shard(&self, s: usize) -> Result<ShardColumns> {
+        self.check_shard(s)?;
+        self.shard(s).cloned()
+    }
+
     /// Shard `s`, checked as on first use, without keeping it in the dataset: a shard the
     /// dataset has already mapped is shared; otherwise the returned columns own the only
     /// mapping (and, for a remote store, the pin on the cache entry), with every page faulted

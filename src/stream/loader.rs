@@ -1,7 +1,9 @@
 //! The background pipeline: a fetch thread maps (local) or downloads through the cache (remote)
 //! the shards of the next steps, a decode thread gathers and converts each step's batch, and
 //! bounded channels between them and the consumer give back-pressure. Residency is the union of
-//! the steps in flight; a shard no step in flight needs is released (and may be evicted).
+//! the steps in flight; from a remote store a shard no step in flight needs is released (and may
+//! be evicted from the cache); from a local store it stays mapped in the dataset, as random
+//! access keeps it ([`LoaderOptions::keep_mapped`]).
 
 use std::collections::HashMap;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -64,6 +66,10 @@ pub struct LoaderOptions {
     pub prefetch: usize,
     /// The delivered format (default f32 32×32 per-patch normalized).
     pub decode: Decode,
+    /// Keep every shard mapped in the dataset once read (as random access does), so later
+    /// epochs find their page tables filled. Default: on for local stores, off for remote
+    /// ones (a mapping pins its cache entry, and the cache limit needs shards released).
+    pub keep_mapped: Option<bool>,
 }
 
 impl Default for LoaderOptions {
@@ -74,6 +80,7 @@ impl Default for LoaderOptions {
                 size: 32,
                 normalize: Normalize::PerPatch,
             },
+            keep_mapped: None,
         }
     }
 }
@@ -324,6 +331,10 @@ impl StreamLoader {
             rank: self.rank,
             first_step: self.taken,
             decode: self.loader.decode,
+            keep_mapped: self
+                .loader
+                .keep_mapped
+                .unwrap_or(!self.dataset.store().is_remote()),
             stats: Arc::clone(&self.stats),
             pool: Arc::clone(&self.pool),
         };
@@ -383,6 +394,7 @@ struct Setup {
     rank: u32,
     first_step: u64,
     decode: Decode,
+    keep_mapped: bool,
     stats: Arc<LoaderStats>,
     pool: BufferPool,
 }
@@ -540,7 +552,11 @@ fn load_step(
 /// Maps shard `s` for this pipeline, counting it as resident.
 fn load(setup: &Setup, s: usize) -> Result<Arc<Resident>> {
     let ds = &setup.dataset;
-    let columns = ds.load_shard(s)?;
+    let columns = if setup.keep_mapped {
+        ds.kept_shard(s)?
+    } else {
+        ds.load_shard(s)?
+    };
     let first = ds.shard_range(s)?.start;
     let stats = &setup.stats;
     stats.loads.fetch_add(1, Ordering::Relaxed);
