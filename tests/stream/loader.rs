@@ -2,8 +2,6 @@
 //! resume counts consumed (not prefetched) batches and continues exactly; residency stays under
 //! the stated bound; a bad shard is an error naming it; dropping mid-epoch does not hang.
 
-mod common;
-
 use std::sync::Arc;
 
 use porepatch::format::PATCH_BYTES;

@@ -2,8 +2,7 @@
 //! a few shards (well below the version): every batch is complete and correct, the cache never
 //! holds more than its limit, and a too-small limit is refused up front.
 
-mod common;
-mod remote_common;
+use crate::remote_common;
 
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
