@@ -2,6 +2,9 @@
 //! Table-2 output, exit codes), plus determinism and gc/verify end to end through the CLI.
 
 mod common;
+/// `porepatch stream-order` (in this binary: one link fewer).
+#[path = "cli/stream.rs"]
+mod stream;
 
 use std::path::{Path, PathBuf};
 use std::process::Command;

@@ -2,12 +2,10 @@
 //! time: deterministic, the same samples whatever the topology (up to the stated tail), and
 //! `--from STATE` prints exactly the rest of the epoch.
 
-mod common;
-
 use std::collections::{BTreeSet, HashSet};
 use std::path::Path;
 
-use common::{fails, ok, s};
+use crate::common::{fails, ok, s};
 
 fn demo(dir: &Path) -> std::path::PathBuf {
     let store = dir.join("store");
