@@ -195,8 +195,8 @@ impl StreamLoader {
         rank: u32,
         loader: LoaderOptions,
     ) -> Result<Self> {
-        state.options.check()?;
-        state.check(&ds.id(), &state.options)?;
+        // The options are checked where the order is built (plan_for → EpochOrder::new).
+        state.check_version(&ds.id())?;
         if rank >= topology.world_size {
             return Err(Error::input(
                 "stream rank",
@@ -515,10 +515,11 @@ fn load_step(
             u as usize
         })
     };
-    let mut needed: Vec<usize> = units
+    let unit_shards: Vec<usize> = units
         .iter()
         .map(|&u| ds.shard_of(first_patch(u)?))
         .collect::<Result<_>>()?;
+    let mut needed = unit_shards.clone();
     needed.sort_unstable();
     needed.dedup();
     let mut shards = Vec::with_capacity(needed.len());
@@ -533,7 +534,10 @@ fn load_step(
     resident.clear();
     resident.extend(shards.iter().map(|(s, r)| (*s, Arc::clone(r))));
     let (labels, indices) = if points {
-        (units.clone(), point_views(setup, &units, &shards)?)
+        (
+            units.clone(),
+            point_views(setup, &units, &unit_shards, &shards)?,
+        )
     } else {
         let labels = units
             .iter()
@@ -573,15 +577,15 @@ fn load(setup: &Setup, s: usize) -> Result<Arc<Resident>> {
 fn point_views(
     setup: &Setup,
     labels: &[u32],
+    label_shards: &[usize],
     shards: &[(usize, Arc<Resident>)],
 ) -> Result<Vec<u32>> {
     let ds = &setup.dataset;
     let o = setup.plan.order().options();
     let k = o.views as usize;
     let mut indices = vec![0u32; labels.len() * k];
-    for (i, &label) in labels.iter().enumerate() {
+    for (i, (&label, &s)) in labels.iter().zip(label_shards).enumerate() {
         let patches: Vec<u32> = ds.patches_of(label)?.collect();
-        let s = ds.shard_of(patches[0] as usize)?;
         // Invariant: load_step loaded the shard of every label's first patch, and a label's
         // patches never straddle shards (SPEC.md §3.2).
         let (_, r) = shards.iter().find(|(n, _)| *n == s).expect("loaded");
@@ -610,15 +614,11 @@ fn decode_loop(setup: &Setup, jobs: &Receiver<Result<Job>>, out: &SyncSender<Res
 }
 
 fn decode(setup: &Setup, job: Job) -> Result<StreamBatch> {
-    let ds = &setup.dataset;
     let source = |i: u32| -> Result<&[u8; PATCH_BYTES]> {
-        let s = ds.shard_of(i as usize)?;
-        // Invariant: the job holds every shard its indices fall in (load_step).
-        let (_, r) = job
-            .shards
-            .iter()
-            .find(|(n, _)| *n == s)
-            .expect("the step's shards are loaded");
+        // `job.shards` is sorted by shard, hence by first index, and holds every shard its
+        // indices fall in (load_step): the last one starting at or before `i` holds it.
+        let at = job.shards.partition_point(|(_, r)| r.first <= i);
+        let (_, r) = &job.shards[at.checked_sub(1).expect("the step's shards are loaded")];
         Ok(r.columns.pixels_of((i - r.first) as usize))
     };
     let n = job.indices.len();

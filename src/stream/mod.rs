@@ -172,20 +172,14 @@ impl StreamOptions {
 
     /// Checks the ranges of the numeric options.
     pub fn check(&self) -> Result<()> {
-        let ranges = [
-            ("partitions", self.partitions, MAX_PARTITIONS),
-            ("block_shards", self.block_shards, MAX_UNIT),
-            ("chunk", self.chunk, MAX_UNIT),
-        ];
-        for (what, value, max) in ranges {
-            if value == 0 || value > max {
-                return Err(Error::input(
-                    format!("stream option {what}"),
-                    value,
-                    format!("must be in 1..={max}"),
-                ));
-            }
-        }
+        check_ranges(
+            "stream option",
+            &[
+                ("partitions", self.partitions, MAX_PARTITIONS),
+                ("block_shards", self.block_shards, MAX_UNIT),
+                ("chunk", self.chunk, MAX_UNIT),
+            ],
+        )?;
         if self.views == 1 || self.views > 1024 {
             return Err(Error::input(
                 "stream option views",
@@ -231,6 +225,21 @@ impl StreamOptions {
     }
 }
 
+/// Refuses any `(name, value, max)` whose value is outside `1..=max`, naming it as
+/// `{prefix} {name}`.
+fn check_ranges(prefix: &str, ranges: &[(&str, u32, u32)]) -> Result<()> {
+    for &(what, value, max) in ranges {
+        if value == 0 || value > max {
+            return Err(Error::input(
+                format!("{prefix} {what}"),
+                value,
+                format!("must be in 1..={max}"),
+            ));
+        }
+    }
+    Ok(())
+}
+
 /// Who consumes an epoch: W ranks, K loader workers per rank, b samples per rank per step.
 /// Not part of the order: a stream may resume on another topology.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -254,21 +263,14 @@ impl Topology {
     }
 
     fn check(&self) -> Result<()> {
-        let ranges = [
-            ("world_size", self.world_size, MAX_PARTITIONS),
-            ("workers", self.workers, MAX_PARTITIONS),
-            ("batch_size", self.batch_size, MAX_UNIT),
-        ];
-        for (what, value, max) in ranges {
-            if value == 0 || value > max {
-                return Err(Error::input(
-                    format!("stream {what}"),
-                    value,
-                    format!("must be in 1..={max}"),
-                ));
-            }
-        }
-        Ok(())
+        check_ranges(
+            "stream",
+            &[
+                ("world_size", self.world_size, MAX_PARTITIONS),
+                ("workers", self.workers, MAX_PARTITIONS),
+                ("batch_size", self.batch_size, MAX_UNIT),
+            ],
+        )
     }
 
     /// Samples per step over all ranks (W·b).

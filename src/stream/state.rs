@@ -73,15 +73,22 @@ impl StreamState {
 
     /// Refuses a state that belongs to another version or other options, naming what differs.
     pub fn check(&self, version: &VersionId, options: &StreamOptions) -> Result<()> {
-        let mut differ = Vec::new();
-        if self.version != version.to_hex() {
-            differ.push(format!(
-                "version: state {}, stream {}",
-                self.version,
-                version.to_hex()
-            ));
-        }
+        let mut differ: Vec<String> = self.version_difference(version).into_iter().collect();
         differ.extend(self.options.differences(options));
+        self.refuse_if(differ)
+    }
+
+    /// Refuses a state that belongs to another version (its own options then fix the order).
+    pub fn check_version(&self, version: &VersionId) -> Result<()> {
+        self.refuse_if(self.version_difference(version).into_iter().collect())
+    }
+
+    fn version_difference(&self, version: &VersionId) -> Option<String> {
+        let hex = version.to_hex();
+        (self.version != hex).then(|| format!("version: state {}, stream {hex}", self.version))
+    }
+
+    fn refuse_if(&self, differ: Vec<String>) -> Result<()> {
         if differ.is_empty() {
             Ok(())
         } else {

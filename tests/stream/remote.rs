@@ -31,18 +31,13 @@ fn local_version(dir: &Path) -> Arc<Dataset> {
     Arc::new(Dataset::open(&store, "main").unwrap())
 }
 
-#[test]
-fn an_epoch_streams_through_faults_within_a_cache_of_a_few_shards() {
-    let dir = tempfile::tempdir().unwrap();
-    let local = local_version(&dir.path().join("local"));
-    let bucket = remote_common::new_bucket("stream");
+/// The local version (under `dir/local`) and the URL of a new S3 prefix it was pushed to.
+fn published(dir: &Path, tag: &str) -> (Arc<Dataset>, String) {
+    let local = local_version(&dir.join("local"));
+    let bucket = remote_common::new_bucket(tag);
     let url = format!("s3://{bucket}/pp");
-    let direct = Store::create_with(
-        &url,
-        Encoding::Zstd,
-        &remote_common::s3_options(&dir.path().join("push-cache")),
-    )
-    .unwrap();
+    let options = remote_common::s3_options(&dir.join("push-cache"));
+    let direct = Store::create_with(&url, Encoding::Zstd, &options).unwrap();
     transfer(
         local.store(),
         &direct,
@@ -51,6 +46,13 @@ fn an_epoch_streams_through_faults_within_a_cache_of_a_few_shards() {
         &NoProgress,
     )
     .unwrap();
+    (local, url)
+}
+
+#[test]
+fn an_epoch_streams_through_faults_within_a_cache_of_a_few_shards() {
+    let dir = tempfile::tempdir().unwrap();
+    let (local, url) = published(dir.path(), "stream");
 
     let mut options = StreamOptions::seeded(8);
     options.block_shards = 1;
@@ -155,23 +157,7 @@ fn an_epoch_streams_through_faults_within_a_cache_of_a_few_shards() {
 #[test]
 fn a_download_that_fails_after_its_retries_is_an_error_naming_the_shard() {
     let dir = tempfile::tempdir().unwrap();
-    let local = local_version(&dir.path().join("local"));
-    let bucket = remote_common::new_bucket("stream-fail");
-    let url = format!("s3://{bucket}/pp");
-    let direct = Store::create_with(
-        &url,
-        Encoding::Zstd,
-        &remote_common::s3_options(&dir.path().join("push-cache")),
-    )
-    .unwrap();
-    transfer(
-        local.store(),
-        &direct,
-        &[],
-        &TransferOptions::default(),
-        &NoProgress,
-    )
-    .unwrap();
+    let (local, url) = published(dir.path(), "stream-fail");
     let proxy = FaultProxy::start(remote_common::s3_endpoint(), Plan::none());
     let options = remote_common::s3_options_via(&proxy.endpoint, &dir.path().join("cache"))
         .setting("retries", "1")

@@ -5,7 +5,7 @@ mod common;
 
 use std::path::Path;
 
-use common::{fails, ok, s};
+use common::{fails, ok, procedural_demo, s};
 
 use porepatch::describe::{describe_indices, open, ModelOptions};
 use porepatch::eval::{fpr_at_recall, roc_auc, Compat};
@@ -14,20 +14,7 @@ use serde_json::Value;
 
 /// 8 subjects so two land in the test split (every 4th), 40 labels × 4 views each.
 fn demo(dir: &Path) -> std::path::PathBuf {
-    let store = dir.join("store");
-    ok(&[
-        "demo",
-        "--procedural",
-        "--out",
-        s(&store),
-        "--subjects",
-        "8",
-        "--labels",
-        "40",
-        "--views",
-        "4",
-    ]);
-    store
+    procedural_demo(dir, 8, 40, 4)
 }
 
 fn json(args: &[&str]) -> Value {

@@ -40,19 +40,7 @@ fn help_shows_examples() {
 #[test]
 fn export_import_round_trip() {
     let tmp = tempfile::tempdir().unwrap();
-    let store = tmp.path().join("store");
-    ok(&[
-        "demo",
-        "--procedural",
-        "--out",
-        s(&store),
-        "--subjects",
-        "4",
-        "--labels",
-        "30",
-        "--views",
-        "3",
-    ]);
+    let store = common::procedural_demo(tmp.path(), 4, 30, 3);
     let root = tmp.path().join("root");
     let dir = root.join("liberty");
     let out = ok(&[

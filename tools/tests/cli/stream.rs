@@ -5,23 +5,10 @@
 use std::collections::{BTreeSet, HashSet};
 use std::path::Path;
 
-use crate::common::{fails, ok, s};
+use crate::common::{fails, ok, procedural_demo, s};
 
 fn demo(dir: &Path) -> std::path::PathBuf {
-    let store = dir.join("store");
-    ok(&[
-        "demo",
-        "--procedural",
-        "--out",
-        s(&store),
-        "--subjects",
-        "7",
-        "--labels",
-        "30",
-        "--views",
-        "4",
-    ]);
-    store
+    procedural_demo(dir, 7, 30, 4)
 }
 
 /// (position, index, rank, worker) lines.

@@ -3,7 +3,7 @@
 
 #![allow(dead_code)]
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 /// Fixed so that two runs record the same `created` time and hence the same version id.
@@ -57,6 +57,25 @@ pub fn fails(code: i32, args: &[&str]) -> String {
 /// A temp path as `&str` (temp paths are UTF-8).
 pub fn s(p: &Path) -> &str {
     p.to_str().expect("temp paths are UTF-8")
+}
+
+/// A procedural demo store at `dir/store` (ref `demo`): `subjects` × `labels` points × `views`.
+pub fn procedural_demo(dir: &Path, subjects: u32, labels: u32, views: u32) -> PathBuf {
+    let store = dir.join("store");
+    let (subjects, labels, views) = (subjects.to_string(), labels.to_string(), views.to_string());
+    ok(&[
+        "demo",
+        "--procedural",
+        "--out",
+        s(&store),
+        "--subjects",
+        &subjects,
+        "--labels",
+        &labels,
+        "--views",
+        &views,
+    ]);
+    store
 }
 
 /// A one-subject synthetic COLMAP workspace at `dir`, small enough to build in a second.
