@@ -305,7 +305,8 @@ impl StreamLoader {
     /// epoch this is the start of the next one.
     pub fn state(&self) -> StreamState {
         let (epoch, seen) = if self.taken >= self.plan.steps() {
-            (self.epoch() + 1, 0)
+            // Saturating: the epoch may come from a hostile state.
+            (self.epoch().saturating_add(1), 0)
         } else {
             let seen = self.plan.start() + self.taken * self.topology.global_batch();
             (self.epoch(), seen)

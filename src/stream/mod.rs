@@ -392,12 +392,16 @@ impl EpochPlan {
         if w.saturating_mul(c_steps) > 1 << 20 {
             return c;
         }
+        // Only `start mod (C·u)` shifts the pattern; a hostile `start` (from a state) cannot
+        // overflow this way.
+        let base = self.start % (c * u);
+        let b = u64::from(self.topology.batch_size);
         let mut most = 0;
         for rank in 0..self.topology.world_size {
             let mut seen = vec![false; c as usize];
             for step in 0..c_steps {
-                let r = self.positions(rank, step);
-                let (first, last) = (r.start / u, (r.end - 1) / u);
+                let first = base + step * per_step + u64::from(rank) * b;
+                let (first, last) = (first / u, (first + b - 1) / u);
                 for q in first..=last.min(first + c) {
                     seen[(q % c) as usize] = true;
                 }

@@ -137,6 +137,17 @@ impl EpochOrder {
                 "tail = drop leaves no sample: lower partitions or chunk, or use tail = pad",
             ));
         }
+        // Pad repeats fewer than C·u positions, but options may come from a (hostile) state:
+        // refuse an epoch that would hold more than twice the samples plus 2^20 positions
+        // (its pieces are allocated up front).
+        let total = c * part_len;
+        if total > 2 * samples + (1 << 20) {
+            return Err(Error::input(
+                "stream options",
+                format!("{samples} samples, partitions × chunk = {unit}, tail = pad"),
+                format!("the epoch would hold {total} positions: lower partitions or chunk"),
+            ));
+        }
         // Consecutive entries of one shard move together.
         let mut groups: Vec<&[(u32, Range<u32>)]> =
             layout.shards.chunk_by(|a, b| a.0 == b.0).collect();

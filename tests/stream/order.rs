@@ -253,6 +253,20 @@ fn partitions_aligned_with_ranks_give_each_rank_its_own_shards() {
 }
 
 #[test]
+fn options_that_would_blow_up_a_tiny_epoch_are_refused() {
+    // A (hostile) state could name 2^16 partitions × chunks of 2^24 with pad: 2^40 positions.
+    let lay = layout(&[3, 4]);
+    let huge = options(1, 1 << 16, 1, 1 << 24, true, true);
+    let err = EpochOrder::new(&lay, &huge, 0).unwrap_err().to_string();
+    assert!(err.contains("positions"), "{err}");
+    // A resumed state with an absurd epoch and position ends cleanly.
+    let order = Arc::new(EpochOrder::new(&lay, &StreamOptions::seeded(1), u64::MAX).unwrap());
+    let plan = EpochPlan::new(order, topo(3, 1, 2), u64::MAX).unwrap();
+    assert_eq!(plan.steps(), 0);
+    assert!(plan.resident_shards(4) <= 2);
+}
+
+#[test]
 fn a_state_of_another_stream_is_refused_saying_what_differs() {
     let version = VersionId::of(b"one");
     let opts = StreamOptions::seeded(1);

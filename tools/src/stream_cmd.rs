@@ -125,6 +125,9 @@ impl StreamOrderArgs {
     }
 }
 
+/// Bytes of a state file read at most (`StreamState::from_json` accepts 4 KiB).
+const STATE_LIMIT: u64 = 4096;
+
 fn io_error(path: impl Into<PathBuf>) -> impl FnOnce(std::io::Error) -> Error {
     move |source| Error::Io {
         path: path.into(),
@@ -133,19 +136,17 @@ fn io_error(path: impl Into<PathBuf>) -> impl FnOnce(std::io::Error) -> Error {
 }
 
 fn read_state(text: &str) -> Result<StreamState> {
+    use std::io::Read;
     if text.trim_start().starts_with('{') {
         return StreamState::from_json(text);
     }
     let path = PathBuf::from(text);
-    let meta = std::fs::metadata(&path).map_err(io_error(&path))?;
-    if meta.len() > 4096 {
-        return Err(Error::LimitExceeded {
-            what: format!("stream state {}", path.display()),
-            value: meta.len(),
-            limit: 4096,
-        });
-    }
-    let body = std::fs::read_to_string(&path).map_err(io_error(&path))?;
+    let file = std::fs::File::open(&path).map_err(io_error(&path))?;
+    // One byte past the limit, so that from_json reports an oversized file.
+    let mut body = String::new();
+    file.take(STATE_LIMIT + 1)
+        .read_to_string(&mut body)
+        .map_err(io_error(&path))?;
     StreamState::from_json(&body)
 }
 

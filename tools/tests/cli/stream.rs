@@ -122,6 +122,11 @@ fn from_a_state_prints_the_rest_and_refuses_other_options() {
         ],
     );
     assert!(err.contains("block_shards: state 4, stream 3"), "{err}");
+    // A state file is read only up to its size limit.
+    let big = dir.path().join("big.json");
+    std::fs::write(&big, format!("{state}{}", " ".repeat(1 << 20))).unwrap();
+    let err = fails(2, &["stream-order", s(&store), "demo", "--from", s(&big)]);
+    assert!(err.contains("4096"), "{err}");
     let other = state.replace(&version, &"0".repeat(64));
     let err = fails(2, &["stream-order", s(&store), "demo", "--from", &other]);
     assert!(err.contains("version: state"), "{err}");
