@@ -9,7 +9,8 @@
 //! - `stream_remote`: one epoch streamed from moto's S3 server on loopback (zstd store),
 //!   `cold` (a fresh cache directory each iteration) against `warm` (a cache that holds it).
 //!
-//! It prints the peak resident shards and the process's peak RSS. `POREPATCH_BENCH_REMOTE=0`
+//! It prints the peak resident shards, the process's peak RSS, and stream/gather from epochs
+//! of each alternated (a ratio robust to a shared machine's drift). `POREPATCH_BENCH_REMOTE=0`
 //! skips the S3 group.
 //! `POREPATCH_BENCH_PATCHES` patches (default 65,536 = 256 MiB of pixels, 16 shards);
 //! `python3 tools/bench-ratios.py` prints each pair's ratio.
@@ -64,16 +65,21 @@ fn options() -> StreamOptions {
     StreamOptions::seeded(1)
 }
 
-/// One epoch through a loader; returns the patches delivered.
-fn stream_epoch(ds: &Arc<Dataset>, epoch: u64) -> usize {
-    let mut loader = StreamLoader::new(
+/// A rank-0 loader of `ds` with the bench's options.
+fn loader(ds: &Arc<Dataset>) -> StreamLoader {
+    StreamLoader::new(
         Arc::clone(ds),
         options(),
         Topology::single(BATCH),
         0,
         LoaderOptions::default(),
     )
-    .expect("loader");
+    .expect("loader")
+}
+
+/// Epoch `epoch` through `loader` (kept across epochs, as a training loop keeps it: its
+/// recycled buffers stay allocated); returns the patches delivered.
+fn stream_epoch(loader: &mut StreamLoader, epoch: u64) -> usize {
     loader.set_epoch(epoch).expect("epoch");
     let mut n = 0;
     while let Some(batch) = loader.next() {
@@ -129,7 +135,8 @@ fn local_groups(c: &mut Criterion, ds: &Arc<Dataset>) {
         let mut g = c.benchmark_group(group);
         g.throughput(Throughput::Elements(delivered as u64));
         g.sample_size(10);
-        g.bench_function("stream", |b| b.iter(|| stream_epoch(ds, 0)));
+        let mut streamed = loader(ds);
+        g.bench_function("stream", |b| b.iter(|| stream_epoch(&mut streamed, 0)));
         g.bench_function(baseline, |b| {
             b.iter(|| {
                 for idx in &batches {
@@ -148,6 +155,32 @@ fn local_groups(c: &mut Criterion, ds: &Arc<Dataset>) {
     }
 }
 
+/// Stream and gather epochs alternated, `rounds` of each: their medians are robust to the
+/// drift of a shared machine, which criterion's groups (one after the other) are not.
+fn alternating(ds: &Arc<Dataset>, rounds: usize) -> (f64, f64) {
+    let batches = epoch_batches(ds, 0);
+    let mut out = vec![0f32; BATCH as usize * SIZE * SIZE];
+    let mut streamed = loader(ds);
+    let (mut stream, mut gather) = (Vec::new(), Vec::new());
+    for _ in 0..rounds {
+        let t = Instant::now();
+        black_box(stream_epoch(&mut streamed, 0));
+        stream.push(t.elapsed().as_secs_f64());
+        let t = Instant::now();
+        for idx in &batches {
+            let out = &mut out[..idx.len() * SIZE * SIZE];
+            ds.gather_f32(idx, SIZE, Normalize::PerPatch, out).unwrap();
+            black_box(&*out);
+        }
+        gather.push(t.elapsed().as_secs_f64());
+    }
+    let median = |mut v: Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    (median(stream), median(gather))
+}
+
 fn remote_group(c: &mut Criterion, local: &Store, dir: &Path) {
     let bucket = remote_common::new_bucket("stream-bench");
     let url = format!("s3://{bucket}/pp");
@@ -163,8 +196,8 @@ fn remote_group(c: &mut Criterion, local: &Store, dir: &Path) {
         let store = Store::open_with(&url, &remote_common::s3_options(cache)).expect("open");
         Arc::new(Dataset::open(&store, "main").expect("dataset"))
     };
-    let warm = open(&warm_cache);
-    let delivered = stream_epoch(&warm, 0);
+    let mut warm = loader(&open(&warm_cache));
+    let delivered = stream_epoch(&mut warm, 0);
     let mut g = c.benchmark_group("stream_remote");
     g.throughput(Throughput::Elements(delivered as u64));
     g.sample_size(10);
@@ -177,14 +210,14 @@ fn remote_group(c: &mut Criterion, local: &Store, dir: &Path) {
                 round += 1;
                 let cache = dir.join(format!("cold-{round}"));
                 let t = Instant::now();
-                black_box(stream_epoch(&open(&cache), 0));
+                black_box(stream_epoch(&mut loader(&open(&cache)), 0));
                 total += t.elapsed();
                 std::fs::remove_dir_all(&cache).expect("remove cold cache");
             }
             total
         })
     });
-    g.bench_function("warm", |b| b.iter(|| stream_epoch(&warm, 0)));
+    g.bench_function("warm", |b| b.iter(|| stream_epoch(&mut warm, 0)));
     g.finish();
 }
 
@@ -199,14 +232,7 @@ fn bench(c: &mut Criterion) {
         .map(|s| s.raw_size)
         .max()
         .unwrap_or(0);
-    let probe = StreamLoader::new(
-        Arc::clone(&ds),
-        options(),
-        Topology::single(BATCH),
-        0,
-        LoaderOptions::default(),
-    )
-    .expect("loader");
+    let probe = loader(&ds);
     let bound = probe.resident_bound();
     let mut probe = probe;
     for b in probe.by_ref() {
@@ -222,6 +248,13 @@ fn bench(c: &mut Criterion) {
         (bound * shard) as f64 / (1 << 20) as f64,
     );
     local_groups(c, &ds);
+    let (stream, gather) = alternating(&ds, 21);
+    eprintln!(
+        "alternating, 21 epochs each: median stream {:.2} ms, gather {:.2} ms: stream/gather = {:.3}",
+        stream * 1e3,
+        gather * 1e3,
+        gather / stream
+    );
     // POREPATCH_BENCH_REMOTE=0 skips the S3 group (and its upload) for local measurements.
     if std::env::var("POREPATCH_BENCH_REMOTE").as_deref() != Ok("0") {
         remote_group(c, &local, dir.path());

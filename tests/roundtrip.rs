@@ -46,6 +46,18 @@ fn assert_matches(ds: &Dataset, e: &Expected) {
         next += got.len() as u32;
     }
     assert_eq!(next as usize, e.len());
+    // labels_in: label_of over any range, one pass; out-of-range ends refused.
+    let all: Vec<u32> = (0..e.len()).map(|i| e.metas[i].label).collect();
+    let n = e.len();
+    for range in [0..n, 0..0, n / 3..n / 3 + 1, n / 4..n - n / 5, n..n] {
+        assert_eq!(
+            ds.labels_in(range.clone()).unwrap(),
+            &all[range.clone()],
+            "labels_in({range:?})"
+        );
+    }
+    assert!(ds.labels_in(0..n + 1).is_err());
+    assert!(ds.labels_in(n + 1..n + 2).is_err());
     assert_eq!(ds.subjects(), &e.subjects[..], "subjects table");
     assert_eq!(ds.cameras().unwrap(), e.cameras, "cameras table");
     assert_eq!(ds.points().unwrap(), e.points, "points table");

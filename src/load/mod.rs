@@ -376,6 +376,30 @@ impl Dataset {
         Ok((self.label_offsets.partition_point(|&o| o <= i) - 1) as u32)
     }
 
+    /// The labels of the patches `range`, in order: one pass over the label index, O(len +
+    /// labels spanned) rather than a search per patch.
+    pub fn labels_in(&self, range: Range<usize>) -> Result<Vec<u32>> {
+        if range.start > range.end || range.end > self.len() {
+            return Err(Error::IndexOutOfRange {
+                index: range.end as u64,
+                len: self.len() as u64,
+            });
+        }
+        if range.is_empty() {
+            return Ok(Vec::new());
+        }
+        let mut label = self.label_of(range.start)? as usize;
+        let mut out = Vec::with_capacity(range.len());
+        for i in range {
+            // Terminates inside the table: its last offset is len() > i.
+            while self.label_offsets[label + 1] as usize <= i {
+                label += 1;
+            }
+            out.push(label as u32);
+        }
+        Ok(out)
+    }
+
     /// The patches of `label`: one contiguous index range (SPEC.md §1), in image id order.
     pub fn patches_of(&self, label: u32) -> Result<Range<u32>> {
         let l = label as usize;

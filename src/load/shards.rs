@@ -56,6 +56,12 @@ impl Dataset {
         self.shard(s).cloned()
     }
 
+    /// True when shard `s` is mapped in the dataset (read once and kept), so reading it
+    /// again maps, checks and fetches nothing.
+    pub fn is_mapped(&self, s: usize) -> bool {
+        self.shards.get(s).is_some_and(|c| c.get().is_some())
+    }
+
     /// Shard `s`, checked as on first use, without keeping it in the dataset: a shard the
     /// dataset has already mapped is shared; otherwise the returned columns own the only
     /// mapping (and, for a remote store, the pin on the cache entry), with every page faulted

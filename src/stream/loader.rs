@@ -3,7 +3,10 @@
 //! bounded channels between them and the consumer give back-pressure. Residency is the union of
 //! the steps in flight; from a remote store a shard no step in flight needs is released (and may
 //! be evicted from the cache); from a local store it stays mapped in the dataset, as random
-//! access keeps it ([`LoaderOptions::keep_mapped`]).
+//! access keeps it ([`LoaderOptions::keep_mapped`]). An epoch whose shards are all mapped
+//! already (a local store after its first epoch) needs nothing fetched: its steps are made on
+//! the decode thread itself, which saves a thread hand-off and a wake-up per step (about 5 %
+//! of a 2-core machine's throughput). Either way the same steps yield the same batches.
 
 use std::collections::HashMap;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -99,6 +102,7 @@ pub struct LoaderStats {
     resident: AtomicU64,
     peak_resident: AtomicU64,
     loads: AtomicU64,
+    inline_steps: AtomicU64,
 }
 
 impl LoaderStats {
@@ -116,12 +120,20 @@ impl LoaderStats {
     pub fn loads(&self) -> u64 {
         self.loads.load(Ordering::Relaxed)
     }
+
+    /// Steps made on the decode thread itself: an epoch whose shards a local store keeps
+    /// mapped already needs no fetch thread ([`LoaderOptions::keep_mapped`]).
+    pub fn inline_steps(&self) -> u64 {
+        self.inline_steps.load(Ordering::Relaxed)
+    }
 }
 
 /// A loaded shard, counted in [`LoaderStats::resident`] while any step holds it.
 struct Resident {
     columns: ShardColumns,
     first: u32,
+    /// Patch streams: the label of each of the shard's patches (4 bytes per 4096 of pixels).
+    labels: Vec<u32>,
     stats: Arc<LoaderStats>,
 }
 
@@ -134,7 +146,8 @@ impl Drop for Resident {
 /// A step whose shards are loaded.
 struct Job {
     step: u64,
-    labels: Vec<u32>,
+    /// Point stream: the step's labels. Patch stream: `None`, looked up beside the decode.
+    labels: Option<Vec<u32>>,
     indices: Vec<u32>,
     shards: Vec<(usize, Arc<Resident>)>,
 }
@@ -326,16 +339,24 @@ impl StreamLoader {
     }
 
     fn start_pipeline(&mut self) -> &mut Pipeline {
+        let keep_mapped = self
+            .loader
+            .keep_mapped
+            .unwrap_or(!self.dataset.store().is_remote());
+        let inline = keep_mapped
+            && self
+                .layout
+                .shards
+                .iter()
+                .all(|(s, _)| self.dataset.is_mapped(*s as usize));
         let setup = Setup {
             dataset: Arc::clone(&self.dataset),
             plan: self.plan.clone(),
             rank: self.rank,
             first_step: self.taken,
             decode: self.loader.decode,
-            keep_mapped: self
-                .loader
-                .keep_mapped
-                .unwrap_or(!self.dataset.store().is_remote()),
+            keep_mapped,
+            inline,
             stats: Arc::clone(&self.stats),
             pool: Arc::clone(&self.pool),
         };
@@ -396,6 +417,9 @@ struct Setup {
     first_step: u64,
     decode: Decode,
     keep_mapped: bool,
+    /// Every shard of the epoch is mapped already: making a job maps nothing and never
+    /// blocks, so the decode thread makes its own (no fetch thread, no hand-off per step).
+    inline: bool,
     stats: Arc<LoaderStats>,
     pool: BufferPool,
 }
@@ -420,9 +444,10 @@ impl Setup {
         v
     }
 
+    /// The most recently recycled buffer of the kind: the one likeliest still in cache.
     fn take(&self, kind: impl Fn(&BatchData) -> bool) -> Option<BatchData> {
         let mut pool = self.pool.lock().ok()?;
-        let at = pool.iter().position(kind)?;
+        let at = pool.iter().rposition(kind)?;
         Some(pool.swap_remove(at))
     }
 }
@@ -437,9 +462,25 @@ struct Pipeline {
 impl Pipeline {
     fn start(setup: Setup, prefetch: usize) -> Self {
         let (job_tx, job_rx) = sync_channel::<Result<Job>>(prefetch);
-        let (batch_tx, batch_rx) = sync_channel::<Result<StreamBatch>>(0);
+        // One decoded batch waits for the consumer, so the decoder goes on to the next step
+        // without waiting for the consumer's thread to wake (a batch holds pixels, no shard).
+        let (batch_tx, batch_rx) = sync_channel::<Result<StreamBatch>>(1);
         let stop = Arc::new(AtomicBool::new(false));
         let setup = Arc::new(setup);
+        if setup.inline {
+            let thread = std::thread::Builder::new()
+                .name("porepatch-stream".into())
+                .spawn({
+                    let (setup, stop) = (Arc::clone(&setup), Arc::clone(&stop));
+                    move || inline_loop(&setup, &stop, &batch_tx)
+                });
+            // A failed spawn drops the sender: the receiver reports a stopped pipeline.
+            return Pipeline {
+                batches: batch_rx,
+                stop,
+                threads: thread.into_iter().collect(),
+            };
+        }
         let fetch = {
             let (setup, stop) = (Arc::clone(&setup), Arc::clone(&stop));
             std::thread::Builder::new()
@@ -480,8 +521,9 @@ impl Drop for Pipeline {
     }
 }
 
-/// Fetch thread: each step's indices, its shards loaded (kept while a later step needs them).
-fn fetch_loop(setup: &Setup, stop: &AtomicBool, out: &SyncSender<Result<Job>>) {
+/// Each step's job (its indices, its shards loaded and kept while a later step needs them)
+/// handed to `emit` in step order, until `emit` says stop (false) or a step fails.
+fn step_loop(setup: &Setup, stop: &AtomicBool, mut emit: impl FnMut(Result<Job>) -> bool) {
     let mut cursor: Cursor = setup.plan.order().cursor();
     let mut resident: HashMap<usize, Arc<Resident>> = HashMap::new();
     for step in setup.first_step..setup.plan.steps() {
@@ -490,10 +532,26 @@ fn fetch_loop(setup: &Setup, stop: &AtomicBool, out: &SyncSender<Result<Job>>) {
         }
         let job = load_step(setup, &mut cursor, &mut resident, step);
         let failed = job.is_err();
-        if out.send(job).is_err() || failed {
+        if !emit(job) || failed {
             return;
         }
     }
+}
+
+/// Fetch thread: the jobs, ahead of the decoder.
+fn fetch_loop(setup: &Setup, stop: &AtomicBool, out: &SyncSender<Result<Job>>) {
+    step_loop(setup, stop, |job| out.send(job).is_ok());
+}
+
+/// The one thread of an inline pipeline: each job decoded as soon as it is made. (Making the
+/// next job beside the decode, with `rayon::join`, measured no faster: a job takes ~20 µs.)
+fn inline_loop(setup: &Setup, stop: &AtomicBool, out: &SyncSender<Result<StreamBatch>>) {
+    step_loop(setup, stop, |job| {
+        setup.stats.inline_steps.fetch_add(1, Ordering::Relaxed);
+        let batch = job.and_then(|job| decode(setup, job));
+        let failed = batch.is_err();
+        out.send(batch).is_ok() && !failed
+    });
 }
 
 fn load_step(
@@ -503,11 +561,10 @@ fn load_step(
     step: u64,
 ) -> Result<Job> {
     let ds = &setup.dataset;
-    let units: Vec<u32> = setup
-        .plan
-        .positions(setup.rank, step)
-        .map(|p| cursor.index_at(p))
-        .collect();
+    let positions = setup.plan.positions(setup.rank, step);
+    // A step is one batch: at most u32::MAX positions.
+    let mut units = Vec::with_capacity((positions.end - positions.start) as usize);
+    cursor.extend_indices(positions, &mut units);
     let points = setup.plan.order().options().views > 0;
     let first_patch = |u: u32| -> Result<usize> {
         Ok(if points {
@@ -520,9 +577,7 @@ fn load_step(
         .iter()
         .map(|&u| ds.shard_of(first_patch(u)?))
         .collect::<Result<_>>()?;
-    let mut needed = unit_shards.clone();
-    needed.sort_unstable();
-    needed.dedup();
+    let needed = distinct_sorted(&unit_shards);
     let mut shards = Vec::with_capacity(needed.len());
     for &s in &needed {
         let entry = match resident.get(&s) {
@@ -535,16 +590,10 @@ fn load_step(
     resident.clear();
     resident.extend(shards.iter().map(|(s, r)| (*s, Arc::clone(r))));
     let (labels, indices) = if points {
-        (
-            units.clone(),
-            point_views(setup, &units, &unit_shards, &shards)?,
-        )
+        let views = point_views(setup, &units, &unit_shards, &shards)?;
+        (Some(units), views)
     } else {
-        let labels = units
-            .iter()
-            .map(|&i| ds.label_of(i as usize))
-            .collect::<Result<_>>()?;
-        (labels, units)
+        (None, units)
     };
     Ok(Job {
         step,
@@ -552,6 +601,48 @@ fn load_step(
         indices,
         shards,
     })
+}
+
+/// The distinct values of `shards`, sorted. A step usually reads a few shards (a block's),
+/// where a short list searched on each change of value beats sorting the step; past
+/// `SHORT_LIST` values it sorts.
+fn distinct_sorted(shards: &[usize]) -> Vec<usize> {
+    const SHORT_LIST: usize = 16;
+    let mut distinct: Vec<usize> = Vec::new();
+    let mut last = None;
+    for &s in shards {
+        if last != Some(s) && !distinct.contains(&s) {
+            if distinct.len() == SHORT_LIST {
+                distinct = shards.to_vec();
+                distinct.sort_unstable();
+                distinct.dedup();
+                return distinct;
+            }
+            distinct.push(s);
+        }
+        last = Some(s);
+    }
+    distinct.sort_unstable();
+    distinct
+}
+
+/// The resident shard holding index `i`: `shards` is sorted by shard, hence by first index,
+/// and holds every shard its step's indices fall in (load_step), so it is the last one
+/// starting at or before `i`.
+fn resident_of(shards: &[(usize, Arc<Resident>)], i: u32) -> &Resident {
+    let at = shards.partition_point(|(_, r)| r.first <= i);
+    &shards[at.checked_sub(1).expect("the step's shards are loaded")].1
+}
+
+/// A patch stream's labels, from the resident shards' label tables.
+fn patch_labels(indices: &[u32], shards: &[(usize, Arc<Resident>)]) -> Vec<u32> {
+    indices
+        .iter()
+        .map(|&i| {
+            let r = resident_of(shards, i);
+            r.labels[(i - r.first) as usize]
+        })
+        .collect()
 }
 
 /// Maps shard `s` for this pipeline, counting it as resident.
@@ -562,7 +653,14 @@ fn load(setup: &Setup, s: usize) -> Result<Arc<Resident>> {
     } else {
         ds.load_shard(s)?
     };
-    let first = ds.shard_range(s)?.start;
+    let range = ds.shard_range(s)?;
+    let first = range.start;
+    // A patch stream labels every index; a point stream's units are labels already.
+    let labels = if setup.plan.order().options().views > 0 {
+        Vec::new()
+    } else {
+        ds.labels_in(range.start as usize..range.end as usize)?
+    };
     let stats = &setup.stats;
     stats.loads.fetch_add(1, Ordering::Relaxed);
     let now = stats.resident.fetch_add(1, Ordering::Relaxed) + 1;
@@ -570,6 +668,7 @@ fn load(setup: &Setup, s: usize) -> Result<Arc<Resident>> {
     Ok(Arc::new(Resident {
         columns,
         first,
+        labels,
         stats: Arc::clone(stats),
     }))
 }
@@ -614,16 +713,30 @@ fn decode_loop(setup: &Setup, jobs: &Receiver<Result<Job>>, out: &SyncSender<Res
     }
 }
 
-fn decode(setup: &Setup, job: Job) -> Result<StreamBatch> {
+fn decode(setup: &Setup, mut job: Job) -> Result<StreamBatch> {
+    // A patch stream's label lookups (cache misses into the shards' label tables) run on the
+    // pool beside the pixels, not before them.
+    let given = job.labels.take();
+    let (data, labels) = rayon::join(
+        || decode_pixels(setup, &job),
+        || given.unwrap_or_else(|| patch_labels(&job.indices, &job.shards)),
+    );
+    Ok(StreamBatch {
+        epoch: setup.plan.order().epoch(),
+        step: job.step,
+        labels,
+        indices: job.indices,
+        data: data?,
+    })
+}
+
+fn decode_pixels(setup: &Setup, job: &Job) -> Result<BatchData> {
     let source = |i: u32| -> Result<&[u8; PATCH_BYTES]> {
-        // `job.shards` is sorted by shard, hence by first index, and holds every shard its
-        // indices fall in (load_step): the last one starting at or before `i` holds it.
-        let at = job.shards.partition_point(|(_, r)| r.first <= i);
-        let (_, r) = &job.shards[at.checked_sub(1).expect("the step's shards are loaded")];
+        let r = resident_of(&job.shards, i);
         Ok(r.columns.pixels_of((i - r.first) as usize))
     };
     let n = job.indices.len();
-    let data = match setup.decode {
+    Ok(match setup.decode {
         Decode::U8 => {
             let mut out = setup.buffer_u8(n * PATCH_BYTES);
             gather_from(source, &job.indices, &mut out)?;
@@ -634,12 +747,34 @@ fn decode(setup: &Setup, job: Job) -> Result<StreamBatch> {
             gather_f32_from(source, &job.indices, size, normalize, &mut out)?;
             BatchData::F32(out)
         }
-    };
-    Ok(StreamBatch {
-        epoch: setup.plan.order().epoch(),
-        step: job.step,
-        labels: job.labels,
-        indices: job.indices,
-        data,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::distinct_sorted;
+    use crate::rng::SplitMix64;
+
+    #[test]
+    fn distinct_sorted_is_sort_and_dedup() {
+        let mut rng = SplitMix64::new(3);
+        // Few values (the short list) and many (the sort past it), runs and no runs.
+        for (len, values) in [
+            (0, 1),
+            (1, 1),
+            (50, 3),
+            (1024, 8),
+            (300, 16),
+            (300, 17),
+            (999, 400),
+        ] {
+            let shards: Vec<usize> = (0..len)
+                .map(|_| (rng.next_u64() % values) as usize * 7)
+                .collect();
+            let mut want = shards.clone();
+            want.sort_unstable();
+            want.dedup();
+            assert_eq!(distinct_sorted(&shards), want, "{len} of {values} values");
+        }
+    }
 }

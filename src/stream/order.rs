@@ -373,6 +373,34 @@ impl Cursor {
         indices[offset as usize]
     }
 
+    /// Appends the dataset indices at global positions `positions` (wrapping as
+    /// [`Cursor::index_at`]) to `out`: the same values, copied a run at a time (a run stays in
+    /// one chunk and one block), without a division per position.
+    pub fn extend_indices(&mut self, positions: Range<u64>, out: &mut Vec<u32>) {
+        let order = Arc::clone(&self.order);
+        let (len, chunk) = (order.len(), u64::from(order.options.chunk));
+        // With one partition consecutive chunks are consecutive in it: a run crosses them.
+        let one_partition = order.options.partitions == 1;
+        let mut p = positions.start;
+        while p < positions.end {
+            let q = p % len;
+            let (c, i) = order.locate(q);
+            let (b, offset) = order.block_of(c, i);
+            let in_chunk = if one_partition {
+                u64::MAX
+            } else {
+                chunk - q % chunk
+            };
+            let run = in_chunk
+                .min(order.block_range(c, b).end - i)
+                .min(len - q)
+                .min(positions.end - p);
+            let indices = self.block(c, b);
+            out.extend_from_slice(&indices[offset as usize..(offset + run) as usize]);
+            p += run;
+        }
+    }
+
     /// Block `(c, b)`'s indices, computed on a miss; keeps one block per partition and two more.
     fn block(&mut self, c: usize, b: usize) -> Arc<[u32]> {
         if let Some(k) = self.blocks.iter().position(|(key, _)| *key == (c, b)) {

@@ -7,8 +7,8 @@ use std::sync::Arc;
 use porepatch::format::PATCH_BYTES;
 use porepatch::procedural::{write_procedural_version, ProceduralSpec};
 use porepatch::stream::{
-    point_views_of, BatchData, Decode, EpochOrder, EpochPlan, Layout, LoaderOptions, StreamLoader,
-    StreamOptions, StreamState, Topology, ViewMode,
+    point_views_of, BatchData, Decode, EpochOrder, EpochPlan, Layout, LoaderOptions, StreamBatch,
+    StreamLoader, StreamOptions, StreamState, Topology, ViewMode,
 };
 use porepatch::{Dataset, Encoding, NoProgress, Normalize, Store};
 
@@ -181,6 +181,43 @@ fn residency_stays_under_the_stated_bound() {
             "{} loads",
             stats.loads()
         );
+    }
+}
+
+#[test]
+fn an_epoch_over_mapped_shards_runs_inline_and_yields_the_same_batches() {
+    let dir = tempfile::tempdir().unwrap();
+    version(dir.path());
+    let fresh = || {
+        let store = Store::open(dir.path()).unwrap();
+        Arc::new(Dataset::open(&store, "main").unwrap())
+    };
+    for o in [opts(6), point_opts(6, ViewMode::Random)] {
+        let run = |ds: &Arc<Dataset>, lo: LoaderOptions| {
+            let mut l = StreamLoader::new(Arc::clone(ds), o.clone(), topo(1, 24), 0, lo).unwrap();
+            let batches: Vec<StreamBatch> = l.by_ref().map(Result::unwrap).collect();
+            let inline = l.stats().inline_steps();
+            (batches, inline)
+        };
+        let ds = fresh();
+        let (first, inline) = run(&ds, u8_loader());
+        assert_eq!(inline, 0, "nothing mapped yet: a fetch thread maps ahead");
+        assert!((0..ds.num_shards()).all(|s| ds.is_mapped(s)), "kept mapped");
+        let (again, inline) = run(&ds, u8_loader());
+        assert_eq!(
+            inline,
+            again.len() as u64,
+            "every step made on the decode thread"
+        );
+        assert_eq!(again, first);
+        let mut released = u8_loader();
+        released.keep_mapped = Some(false);
+        let (threaded, inline) = run(&ds, released);
+        assert_eq!(
+            inline, 0,
+            "shards not kept (remote default): each epoch fetches"
+        );
+        assert_eq!(threaded, first);
     }
 }
 

@@ -206,6 +206,29 @@ proptest! {
     }
 }
 
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(200))]
+
+    /// The loader's run-at-a-time read equals the per-position one, wrapping past the end too.
+    #[test]
+    fn extend_indices_reads_what_index_at_reads(
+        (sizes, opts, _) in strategy(),
+        epoch in 0u64..3,
+        ranges in prop::collection::vec((0u64..400, 0u64..90), 1..6),
+    ) {
+        let lay = layout(&sizes);
+        let Ok(order) = EpochOrder::new(&lay, &opts, epoch) else { return Ok(()); };
+        let order = Arc::new(order);
+        let (mut by_run, mut by_position) = (order.cursor(), order.cursor());
+        for (start, len) in ranges {
+            let mut got = Vec::new();
+            by_run.extend_indices(start..start + len, &mut got);
+            let want: Vec<u32> = (start..start + len).map(|p| by_position.index_at(p)).collect();
+            prop_assert_eq!(got, want);
+        }
+    }
+}
+
 #[test]
 fn the_order_is_deterministic_and_changes_with_the_epoch_and_seed() {
     let lay = layout(&[500, 300, 700, 200, 400, 600]);
