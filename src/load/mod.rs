@@ -462,6 +462,21 @@ impl Dataset {
         Some(View::new(self, vec![self.subject_patches[i].clone()]))
     }
 
+    /// Table `kind`'s object as stored (Parquet, SPEC.md §4), hash-verified: for readers such
+    /// as pyarrow. `None` when the version has no such (optional) table.
+    pub fn table_bytes(&self, kind: TableKind) -> Result<Option<Vec<u8>>> {
+        let Some(t) = self.manifest.tables.get(kind) else {
+            return Ok(None);
+        };
+        let bytes = self.store.get(
+            &t.id,
+            t.kind,
+            Some(t.raw_size),
+            crate::store::MAX_TABLE_BYTES,
+        )?;
+        Ok(Some(bytes))
+    }
+
     fn read_table(&self, kind: TableKind) -> Result<TableData> {
         required_table(&self.store, &self.manifest, kind)
     }

@@ -7,10 +7,8 @@ manifest states. Nothing here imports or calls the library except through the CL
 
 import collections
 import json
-import os
 import re
 import shutil
-import subprocess
 from pathlib import Path
 
 import blake3
@@ -19,28 +17,15 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
+from pp_cli import object_path, require_bin, run_cli
+
 REPO = Path(__file__).resolve().parents[2]
 SCHEMA_DIR = REPO / "schema"
-BIN = os.environ.get("POREPATCH_BIN", str(REPO / "target" / "debug" / "porepatch"))
 REF = "demo"
 # Small enough to run in a second, big enough for several shards, a test split and pairs.
 SUBJECTS, LABELS, VIEWS = 4, 200, 5
 PATCH_BYTES = 64 * 64
 TABLES = ("subjects", "cameras", "points", "pairs")
-
-
-def run_cli(*args, check=True):
-    proc = subprocess.run([BIN, *map(str, args)], capture_output=True, text=True)
-    if check and proc.returncode != 0:
-        raise AssertionError(
-            f"porepatch {' '.join(map(str, args))} exited {proc.returncode}\n"
-            f"stdout:\n{proc.stdout}\nstderr:\n{proc.stderr}"
-        )
-    return proc
-
-
-def object_path(store: Path, object_id: str) -> Path:
-    return store / "objects" / object_id[:2] / object_id[2:]
 
 
 def b3(data: bytes) -> str:
@@ -60,8 +45,7 @@ def variant(request) -> str:
 def store(variant, tmp_path_factory) -> Path:
     """Every check runs on two stores: procedurally generated patches (fast, many shards), and a
     version the builder made from synthetic COLMAP workspaces (one subject fails on purpose)."""
-    if not os.access(BIN, os.X_OK):
-        pytest.fail(f"porepatch binary not found at {BIN}: cargo build -p porepatch-cli")
+    require_bin()
     base = tmp_path_factory.mktemp(variant)
     out = base / "demo.pp-store"
     if variant == "procedural":

@@ -7,8 +7,6 @@ export → import → export is byte-identical.
 """
 
 import json
-import os
-import subprocess
 from pathlib import Path
 
 import numpy as np
@@ -18,31 +16,16 @@ import pytest
 import torchvision  # installed by .ci/run: this is the real client, never skipped
 from PIL import Image
 
-REPO = Path(__file__).resolve().parents[2]
-BIN = os.environ.get("POREPATCH_BIN", str(REPO / "target" / "debug" / "porepatch"))
+from pp_cli import object_path, require_bin, run_cli
+
 REF = "demo"
 # torchvision's reader calls PIL's deprecated Image.getdata once per patch.
 pytestmark = pytest.mark.filterwarnings("ignore:.*getdata is deprecated:DeprecationWarning")
 
 
-def run_cli(*args, check=True):
-    proc = subprocess.run([BIN, *map(str, args)], capture_output=True, text=True)
-    if check and proc.returncode != 0:
-        raise AssertionError(
-            f"porepatch {' '.join(map(str, args))} exited {proc.returncode}\n"
-            f"stdout:\n{proc.stdout}\nstderr:\n{proc.stderr}"
-        )
-    return proc
-
-
-def object_path(store: Path, object_id: str) -> Path:
-    return store / "objects" / object_id[:2] / object_id[2:]
-
-
 @pytest.fixture(scope="module")
 def store(tmp_path_factory) -> Path:
-    if not os.access(BIN, os.X_OK):
-        pytest.fail(f"porepatch binary not found at {BIN}: cargo build -p porepatch-cli")
+    require_bin()
     base = tmp_path_factory.mktemp("demo")
     out = base / "store"
     run_cli("demo", "--out", out, "--workspace", base / "ws", "--ref", REF)

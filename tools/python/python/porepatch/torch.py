@@ -1,0 +1,162 @@
+"""PyTorch front ends: a map-style dataset for ``DataLoader`` and the HardNet/HyNet point-batch
+sampler, DDP-aware. torch is imported when this module is.
+
+A HardNet/HyNet training loop, one ``gather_f32`` per batch (the fastest path)::
+
+    import porepatch, porepatch.torch as ppt, torch
+    ds = porepatch.open("demo-store", ref="demo")
+    sampler = ppt.PointBatchSampler(ds, batch_size=256)          # rank/world from torch.distributed
+    for epoch in range(10):
+        sampler.set_epoch(epoch)
+        for batch in sampler:                                      # 2·256 indices, patch-major
+            x = torch.from_numpy(ds.gather_f32(batch))             # (512, 1, 32, 32) float32
+            anchors, positives = x[:256], x[256:]
+
+Or through a ``DataLoader`` with workers (each worker re-opens the store)::
+
+    loader = torch.utils.data.DataLoader(ppt.PatchDataset(ds), batch_sampler=sampler, num_workers=2)
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Iterator, List, Optional, Sequence, Tuple
+
+import numpy as np
+import torch
+import torch.utils.data
+
+from . import Dataset, _native
+
+__all__ = ["PatchDataset", "PointBatchSampler"]
+
+
+class PatchDataset(torch.utils.data.Dataset):
+    """Map-style dataset of ``(patch, label)``: patch a ``(1, size, size)`` float32 tensor
+    (``normalize`` as :meth:`porepatch.Dataset.gather_f32`), label the patch's 3D point.
+
+    ``indices`` restricts it (e.g. ``ds.split("train")``); item ``j`` is patch ``indices[j]``.
+    Safe in a ``DataLoader`` with ``num_workers > 0`` under ``fork`` and ``spawn``: it pickles as
+    (store, version id, options), and a process that did not open it (a forked worker
+    included) opens its own. A ``DataLoader`` with a ``batch_sampler`` fetches each batch with
+    one parallel gather (``__getitems__``).
+    """
+
+    def __init__(
+        self,
+        dataset: Dataset,
+        indices: Optional[Sequence[int]] = None,
+        *,
+        size: int = 32,
+        normalize: str = "per_patch",
+    ) -> None:
+        self._dataset: Optional[Dataset] = dataset
+        self._args = dataset._args[:1] + (dataset.id,) + dataset._args[2:]
+        self._pid = os.getpid()
+        self.indices = None if indices is None else np.asarray(indices, dtype=np.int64)
+        self.size, self.normalize = int(size), str(normalize)
+        self._len = len(dataset)
+        self._labels: Optional[np.ndarray] = None
+
+    def __getstate__(self) -> dict:
+        state = dict(self.__dict__)
+        state["_dataset"] = state["_labels"] = None  # re-opened where they are used
+        return state
+
+    @property
+    def dataset(self) -> Dataset:
+        """The dataset, opened in this process."""
+        if self._dataset is None or self._pid != os.getpid():
+            store, version, cache_dir, cache_limit = self._args
+            self._dataset = Dataset(store, version, cache_dir=cache_dir, cache_limit=cache_limit)
+            self._pid, self._labels = os.getpid(), None
+        return self._dataset
+
+    @property
+    def labels(self) -> np.ndarray:
+        """The label of every patch of the dataset (not only of ``indices``)."""
+        ds = self.dataset
+        if self._labels is None:
+            self._labels = ds.labels
+        return self._labels
+
+    def __len__(self) -> int:
+        return self._len if self.indices is None else len(self.indices)
+
+    def _global(self, items: Sequence[int]) -> np.ndarray:
+        j = np.asarray(items, dtype=np.int64)
+        return j if self.indices is None else self.indices[j]
+
+    def __getitem__(self, j: int) -> Tuple[torch.Tensor, int]:
+        (patch, label), = self.__getitems__([j])
+        return patch, label
+
+    def __getitems__(self, items: Sequence[int]) -> List[Tuple[torch.Tensor, int]]:
+        idx = self._global(items)
+        x = torch.from_numpy(self.dataset.gather_f32(idx, self.size, self.normalize))
+        labels = self.labels[idx].tolist()
+        return list(zip(x.unbind(0), labels))
+
+
+def _rank_and_world(rank: Optional[int], world_size: Optional[int]) -> Tuple[int, int]:
+    dist = torch.distributed
+    live = dist.is_available() and dist.is_initialized()
+    if world_size is None:
+        world_size = dist.get_world_size() if live else 1
+    if rank is None:
+        rank = dist.get_rank() if live else 0
+    return int(rank), int(world_size)
+
+
+class PointBatchSampler(torch.utils.data.Sampler):
+    """HardNet/HyNet point batches: each batch ``views × batch_size`` dataset indices,
+    patch-major (``batch[:B]`` the first view of B distinct points, ``batch[B:2B]`` the second,
+    …; views from distinct images). ``mode="hynet"`` uses every patch at most once per epoch;
+    ``"hardnet"`` draws points with replacement across batches.
+
+    Deterministic in (seed, epoch, rank): the batches equal the Rust ``PointBatchSampler``'s.
+    Under DDP each rank takes its own ``batch_size`` points of every global batch of
+    ``world_size × batch_size`` distinct points (``rank``/``world_size`` default to
+    ``torch.distributed``'s); every rank runs the same number of batches. Call
+    :meth:`set_epoch` before each epoch, as with ``DistributedSampler``.
+    """
+
+    def __init__(
+        self,
+        dataset: Dataset,
+        batch_size: int = 512,
+        *,
+        views: int = 2,
+        split: str = "train",
+        mode: str = "hynet",
+        seed: int = 0,
+        rank: Optional[int] = None,
+        world_size: Optional[int] = None,
+    ) -> None:
+        self.rank, self.world_size = _rank_and_world(rank, world_size)
+        self.batch_size, self.views, self.epoch = int(batch_size), int(views), 0
+        self._native = _native.PointBatchSampler(
+            dataset._native, split, self.batch_size, self.views, mode, int(seed),
+            self.rank, self.world_size,
+        )
+
+    def set_epoch(self, epoch: int) -> None:
+        """The epoch the next iteration yields."""
+        self.epoch = int(epoch)
+
+    def __len__(self) -> int:
+        return len(self._native)
+
+    def __iter__(self) -> Iterator[List[int]]:
+        for row in self._native.epoch(self.epoch):
+            yield row.tolist()
+
+    def batches(self, epoch: Optional[int] = None) -> np.ndarray:
+        """Every batch of ``epoch`` (default: the current one) as a (batches, views × batch_size)
+        uint32 array, without the per-batch Python lists."""
+        return self._native.epoch(self.epoch if epoch is None else int(epoch))
+
+    def labels(self, step: int, epoch: Optional[int] = None) -> np.ndarray:
+        """The ``batch_size`` points of batch ``step``."""
+        return self._native.batch(self.epoch if epoch is None else int(epoch), int(step))[1]
+
