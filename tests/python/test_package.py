@@ -4,6 +4,7 @@ labels, splits, pairs, tables, the manifest, errors and pickling."""
 
 import gc
 import json
+import os
 import pickle
 import subprocess
 from pathlib import Path
@@ -203,3 +204,61 @@ def test_a_dataset_pickles_as_its_store_and_version(ds):
     assert back.id == ds.id and len(back) == len(ds)
     np.testing.assert_array_equal(back[9], ds[9])
     assert "porepatch.Dataset" in repr(ds)
+
+
+@pytest.fixture(scope="module")
+def s3_endpoint():
+    """The S3 server `.ci/run` started, or one started here (moto_server from this venv)."""
+    endpoint = os.environ.get("POREPATCH_TEST_S3_ENDPOINT")
+    if endpoint:
+        yield endpoint
+        return
+    import socket
+    import sys
+    import time
+    import urllib.request
+
+    sock = socket.socket()
+    sock.bind(("127.0.0.1", 0))
+    port = sock.getsockname()[1]
+    sock.close()
+    server = Path(sys.executable).parent / "moto_server"
+    proc = subprocess.Popen([str(server), "-H", "127.0.0.1", "-p", str(port)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    endpoint = f"http://127.0.0.1:{port}"
+    for _ in range(150):
+        try:
+            urllib.request.urlopen(endpoint + "/", timeout=2)
+            break
+        except OSError:
+            time.sleep(0.2)
+    else:
+        proc.kill()
+        pytest.fail(f"moto_server did not answer on {endpoint}")
+    yield endpoint
+    proc.kill()
+
+
+def test_a_remote_store_opens_by_url_through_its_cache(store, ds, s3_endpoint, tmp_path):
+    import urllib.request
+
+    bucket = f"pp-python-{os.getpid()}"
+    urllib.request.urlopen(urllib.request.Request(f"{s3_endpoint}/{bucket}", method="PUT"), timeout=10)
+    settings = {"endpoint": s3_endpoint, "allow_http": "true", "access_key_id": "testing",
+                "secret_access_key": "testing", "region": "us-east-1"}
+    flags = [a for k, v in settings.items() for a in ("--store-option", f"{k}={v}")]
+    url = f"s3://{bucket}/pp"
+    run_cli(*flags, "--cache-dir", tmp_path / "push-cache", "push", store, url, REF)
+    remote = porepatch.open(url, ref=REF, cache_dir=str(tmp_path / "cache"), cache_limit="256m",
+                            options=settings)
+    assert remote.id == ds.id and len(remote) == len(ds)
+    idx = np.arange(0, len(ds), 97)
+    np.testing.assert_array_equal(remote.gather(idx), ds.gather(idx))
+    np.testing.assert_array_equal(remote[len(ds) - 1], ds[len(ds) - 1])
+    np.testing.assert_array_equal(remote.labels, ds.labels)
+    assert remote.points().equals(ds.points())
+    back = pickle.loads(pickle.dumps(remote))
+    np.testing.assert_array_equal(back[5], ds[5])
+    with pytest.raises(porepatch.Error):
+        porepatch.open(f"s3://{bucket}/elsewhere", ref=REF, cache_dir=str(tmp_path / "c2"),
+                       options={**settings, "retries": "0"})

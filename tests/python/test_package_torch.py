@@ -40,10 +40,14 @@ def ds(store):
 @pytest.mark.parametrize("context", ["fork", "spawn"])
 def test_dataloader_workers_yield_every_index_once(ds, context):
     subset = np.arange(0, len(ds), 5)
+    # The parent has run parallel gathers (its thread pool exists) before the workers start:
+    # a forked worker must not wait on the parent's pool threads, which it does not have.
+    ds.gather_f32(subset[:256])
     data = ppt.PatchDataset(ds, subset)
     order = np.random.default_rng(3).permutation(len(data))
     loader = DataLoader(
-        data, batch_size=64, sampler=order.tolist(), num_workers=2, multiprocessing_context=context
+        data, batch_size=256, sampler=order.tolist(), num_workers=2, multiprocessing_context=context,
+        timeout=60,
     )
     patches, labels = zip(*loader)
     got = torch.cat(patches).numpy()
@@ -60,6 +64,11 @@ def test_batch_sampler_batches_are_gathered_whole(ds):
     for (x, labels), row in zip(loader, rows):
         np.testing.assert_array_equal(x.numpy(), ds.gather_f32(row))
         assert labels.tolist() == ds.labels[row].tolist()
+    # ppt.collate hands the gathered batch over as it is; the default collate restacks it.
+    fast = DataLoader(ppt.PatchDataset(ds), batch_sampler=sampler, num_workers=2, collate_fn=ppt.collate)
+    for (x, labels), (y, ly) in zip(fast, loader):
+        assert torch.equal(x, y) and torch.equal(labels, ly)
+    assert ppt.collate([(torch.zeros(1, 2, 2), 3)])[1].tolist() == [3]
 
 
 def test_point_batches_keep_the_samplers_guarantees(ds):

@@ -33,30 +33,33 @@ pub struct Dataset {
 }
 
 /// Opens version `reference` (a ref name or a version id) of the store at `store` (a path or
-/// a store URL), reading a remote store through `cache_dir` (at most `cache_limit`, e.g.
-/// "2g" or a byte count).
+/// a store URL) with the store `settings` (as the CLI's `--store-option KEY=VALUE`), reading a
+/// remote store through `cache_dir` (at most `cache_limit`, e.g. "2g" or a byte count).
 #[pyfunction]
-#[pyo3(signature = (store, reference, cache_dir=None, cache_limit=None))]
+#[pyo3(signature = (store, reference, cache_dir=None, cache_limit=None, settings=Vec::new()))]
 pub fn open(
     py: Python<'_>,
     store: &str,
     reference: &str,
     cache_dir: Option<PathBuf>,
     cache_limit: Option<&str>,
+    settings: Vec<(String, String)>,
 ) -> PyResult<Dataset> {
     let mut options = StoreOptions::default();
+    for (key, value) in settings {
+        options = options.setting(key, value);
+    }
     if let Some(dir) = cache_dir {
         options = options.cache_dir(dir);
     }
     if let Some(limit) = cache_limit {
         options = options.cache_limit(Some(porepatch::store::parse_bytes(limit).py_err(py)?));
     }
-    let ds = py
-        .detach(|| {
-            let store = Store::open_with(store, &options)?;
-            porepatch::Dataset::open(&store, reference)
-        })
-        .py_err(py)?;
+    let ds = crate::pool::detach(py, || {
+        let store = Store::open_with(store, &options)?;
+        porepatch::Dataset::open(&store, reference)
+    })
+    .py_err(py)?;
     let owners = (0..ds.num_shards()).map(|_| OnceLock::new()).collect();
     Ok(Dataset {
         inner: Arc::new(ds),
@@ -144,7 +147,7 @@ where
     {
         let mut rw = out.try_readwrite()?;
         let slice = rw.as_slice_mut()?;
-        py.detach(|| fill(slice)).py_err(py)?;
+        crate::pool::detach(py, || fill(slice)).py_err(py)?;
     }
     Ok(out)
 }
@@ -180,7 +183,7 @@ impl Dataset {
             return Ok(owner.clone_ref(py));
         }
         let ds = &self.inner;
-        let columns = py.detach(|| ds.kept_shard(s)).py_err(py)?;
+        let columns = crate::pool::detach(py, || ds.kept_shard(s)).py_err(py)?;
         let made = Py::new(py, ShardPixels { columns })?;
         // A racing thread may have set it first: either owner maps the same shard.
         let _ = self.owners[s].set(made);
@@ -307,9 +310,9 @@ impl Dataset {
     > {
         let ds = &self.inner;
         let rows = if hard {
-            py.detach(|| ds.pairs_hard()).py_err(py)?
+            crate::pool::detach(py, || ds.pairs_hard()).py_err(py)?
         } else {
-            Some(py.detach(|| ds.pairs()).py_err(py)?)
+            Some(crate::pool::detach(py, || ds.pairs()).py_err(py)?)
         };
         Ok(rows.map(|rows| {
             (
@@ -333,7 +336,7 @@ impl Dataset {
             )));
         };
         let ds = &self.inner;
-        let bytes = py.detach(|| ds.table_bytes(kind)).py_err(py)?;
+        let bytes = crate::pool::detach(py, || ds.table_bytes(kind)).py_err(py)?;
         Ok(bytes.map(|b| PyBytes::new(py, &b)))
     }
 

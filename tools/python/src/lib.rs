@@ -8,6 +8,7 @@
 mod dataset;
 mod errors;
 mod metrics;
+mod pool;
 mod sampler;
 
 use pyo3::prelude::*;

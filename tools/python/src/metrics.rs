@@ -91,6 +91,6 @@ pub fn l2_distances<'py>(
         )));
     }
     let d = descriptors.as_slice()?;
-    let out = py.detach(|| porepatch::eval::l2_distances(d, dim, a, b));
+    let out = crate::pool::detach(py, || porepatch::eval::l2_distances(d, dim, a, b));
     Ok(numpy::PyArray1::from_vec(py, out))
 }

@@ -62,15 +62,14 @@ impl PointBatchSampler {
                 ))
             })?),
         };
-        let inner = py
-            .detach(|| {
-                let view = match split {
-                    Some(s) => ds.split(s),
-                    None => ds.all(),
-                };
-                Sampler::new(&view, config)
-            })
-            .py_err(py)?;
+        let inner = crate::pool::detach(py, || {
+            let view = match split {
+                Some(s) => ds.split(s),
+                None => ds.all(),
+            };
+            Sampler::new(&view, config)
+        })
+        .py_err(py)?;
         Ok(PointBatchSampler { inner })
     }
 
@@ -99,14 +98,13 @@ impl PointBatchSampler {
     /// Every batch of `epoch` as a (batches, views × batch_size) uint32 array.
     fn epoch<'py>(&self, py: Python<'py>, epoch: u64) -> PyResult<Bound<'py, PyArray2<u32>>> {
         let sampler = &self.inner;
-        let rows: Vec<Vec<u32>> = py
-            .detach(|| {
-                sampler
-                    .epoch(epoch)
-                    .map(|b| b.map(|b| b.indices))
-                    .collect::<porepatch::Result<_>>()
-            })
-            .py_err(py)?;
+        let rows: Vec<Vec<u32>> = crate::pool::detach(py, || {
+            sampler
+                .epoch(epoch)
+                .map(|b| b.map(|b| b.indices))
+                .collect::<porepatch::Result<_>>()
+        })
+        .py_err(py)?;
         PyArray2::from_vec2(py, &rows).map_err(|e| PyValueError::new_err(e.to_string()))
     }
 }

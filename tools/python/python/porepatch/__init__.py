@@ -60,16 +60,19 @@ def open(
     *,
     cache_dir: Optional[str] = None,
     cache_limit: Optional[Union[int, str]] = None,
+    options: Optional[Dict[str, str]] = None,
 ) -> "Dataset":
     """Opens version ``ref`` (a ref name or a version id) of ``store``.
 
     ``store`` is a directory or a store URL (``s3://bucket/prefix``, ``gs://``, ``az://``,
     ``http(s)://``, ``memory://``); a remote store is read through a verified local cache in
     ``cache_dir`` holding at most ``cache_limit`` bytes (an int, or ``"2g"``, ``"500mb"``).
+    ``options`` are the store's settings, as the CLI's ``--store-option KEY=VALUE`` (SPEC.md
+    §2.8: ``endpoint``, ``region``, ``allow_http``, credentials, ``retries``, …).
 
         ds = porepatch.open("s3://porepatch/pp", ref="v4", cache_dir="/tmp/pp", cache_limit="2g")
     """
-    return Dataset(store, ref, cache_dir=cache_dir, cache_limit=cache_limit)
+    return Dataset(store, ref, cache_dir=cache_dir, cache_limit=cache_limit, options=options)
 
 
 class Dataset:
@@ -88,15 +91,17 @@ class Dataset:
         *,
         cache_dir: Optional[str] = None,
         cache_limit: Optional[Union[int, str]] = None,
+        options: Optional[Dict[str, str]] = None,
     ) -> None:
-        self._args = (str(store), str(ref), cache_dir, cache_limit)
+        settings = sorted((str(k), str(v)) for k, v in (options or {}).items())
+        self._args = (str(store), str(ref), cache_dir, cache_limit, dict(settings))
         limit = None if cache_limit is None else str(cache_limit)
         dir_ = None if cache_dir is None else str(cache_dir)
-        self._native = _native.open(str(store), str(ref), dir_, limit)
+        self._native = _native.open(str(store), str(ref), dir_, limit, settings)
 
     def __reduce__(self) -> Any:
-        store, _, cache_dir, cache_limit = self._args
-        return (_reopen, (store, self.id, cache_dir, cache_limit))
+        store, _, cache_dir, cache_limit, options = self._args
+        return (_reopen, (store, self.id, cache_dir, cache_limit, options))
 
     def __repr__(self) -> str:
         return f"porepatch.Dataset({self._args[0]!r}, ref={self._args[1]!r}: {len(self)} patches, id {self.id[:12]}…)"
@@ -217,8 +222,8 @@ class Dataset:
         }
 
 
-def _reopen(store: str, ref: str, cache_dir: Optional[str], cache_limit: Any) -> Dataset:
-    return Dataset(store, ref, cache_dir=cache_dir, cache_limit=cache_limit)
+def _reopen(store: str, ref: str, cache_dir: Optional[str], cache_limit: Any, options: Any) -> Dataset:
+    return Dataset(store, ref, cache_dir=cache_dir, cache_limit=cache_limit, options=options)
 
 
 def _pairs(columns: Any) -> np.ndarray:

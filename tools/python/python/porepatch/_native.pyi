@@ -1,6 +1,6 @@
 """Type stubs of the native module (the documented API is ``porepatch.Dataset``)."""
 
-from typing import Optional, Tuple
+from typing import List, Optional, Tuple
 
 import numpy as np
 
@@ -58,4 +58,5 @@ def open(
     reference: str,
     cache_dir: Optional[str] = None,
     cache_limit: Optional[str] = None,
+    settings: List[Tuple[str, str]] = ...,
 ) -> Dataset: ...

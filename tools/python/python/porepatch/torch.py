@@ -14,7 +14,8 @@ A HardNet/HyNet training loop, one ``gather_f32`` per batch (the fastest path)::
 
 Or through a ``DataLoader`` with workers (each worker re-opens the store)::
 
-    loader = torch.utils.data.DataLoader(ppt.PatchDataset(ds), batch_sampler=sampler, num_workers=2)
+    loader = torch.utils.data.DataLoader(ppt.PatchDataset(ds), batch_sampler=sampler,
+                                         num_workers=2, collate_fn=ppt.collate)
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ import torch.utils.data
 
 from . import Dataset, _native
 
-__all__ = ["PatchDataset", "PointBatchSampler"]
+__all__ = ["PatchDataset", "PointBatchSampler", "collate"]
 
 
 class PatchDataset(torch.utils.data.Dataset):
@@ -38,8 +39,8 @@ class PatchDataset(torch.utils.data.Dataset):
     ``indices`` restricts it (e.g. ``ds.split("train")``); item ``j`` is patch ``indices[j]``.
     Safe in a ``DataLoader`` with ``num_workers > 0`` under ``fork`` and ``spawn``: it pickles as
     (store, version id, options), and a process that did not open it (a forked worker
-    included) opens its own. A ``DataLoader`` with a ``batch_sampler`` fetches each batch with
-    one parallel gather (``__getitems__``).
+    included) opens its own. A ``DataLoader`` fetches each batch with one parallel gather
+    (``__getitems__``); with ``collate_fn=porepatch.torch.collate`` it is also not re-stacked.
     """
 
     def __init__(
@@ -67,8 +68,10 @@ class PatchDataset(torch.utils.data.Dataset):
     def dataset(self) -> Dataset:
         """The dataset, opened in this process."""
         if self._dataset is None or self._pid != os.getpid():
-            store, version, cache_dir, cache_limit = self._args
-            self._dataset = Dataset(store, version, cache_dir=cache_dir, cache_limit=cache_limit)
+            store, version, cache_dir, cache_limit, options = self._args
+            self._dataset = Dataset(
+                store, version, cache_dir=cache_dir, cache_limit=cache_limit, options=options
+            )
             self._pid, self._labels = os.getpid(), None
         return self._dataset
 
@@ -94,8 +97,31 @@ class PatchDataset(torch.utils.data.Dataset):
     def __getitems__(self, items: Sequence[int]) -> List[Tuple[torch.Tensor, int]]:
         idx = self._global(items)
         x = torch.from_numpy(self.dataset.gather_f32(idx, self.size, self.normalize))
-        labels = self.labels[idx].tolist()
-        return list(zip(x.unbind(0), labels))
+        labels = self.labels[idx]
+        return _Gathered(x, torch.from_numpy(labels.astype(np.int64)))
+
+
+class _Gathered(list):
+    """A batch as ``__getitems__`` returns it: the list of ``(patch, label)`` samples a
+    DataLoader expects, holding the gathered tensors, so :func:`collate` returns them as they
+    are instead of stacking the samples again."""
+
+    def __init__(self, x: torch.Tensor, labels: torch.Tensor) -> None:
+        super().__init__(zip(x.unbind(0), labels.tolist()))
+        self.x, self.labels = x, labels
+
+    def __reduce__(self):
+        # From a worker: two tensors, not a thousand views of one.
+        return (_Gathered, (self.x, self.labels))
+
+
+def collate(samples):
+    """``collate_fn`` for a ``DataLoader`` over :class:`PatchDataset`: a batch fetched whole
+    (``batch_sampler=`` or ``batch_size=``) comes back as ``(x, labels)`` without a copy;
+    anything else goes through ``default_collate``."""
+    if isinstance(samples, _Gathered):
+        return samples.x, samples.labels
+    return torch.utils.data.default_collate(samples)
 
 
 def _rank_and_world(rank: Optional[int], world_size: Optional[int]) -> Tuple[int, int]:
