@@ -4,7 +4,8 @@
       transform resizing each 64×64 uint8 patch to 32×32 and normalizing it), DataLoader;
   (b) porepatch.torch.PatchDataset with the default collate, DataLoader;
   (c) porepatch.torch.PointBatchSampler + Dataset.gather_f32, one call per batch (0 workers:
-      in the loop; 2 workers: a DataLoader with batch_sampler, each batch one gather);
+      in the loop, into a new array or into one reused `out=`; 2 workers: a DataLoader with
+      batch_sampler and porepatch.torch.collate, each batch one gather);
 
 each with 0 and 2 workers, over `--batches` batches of 1024. Prints one line per pipeline and
 the ratios (c)/(a), then JSON. Usage:
@@ -85,6 +86,13 @@ def main():
                     for row in sampler.batches():
                         yield torch.from_numpy(ds.gather_f32(row))
                 results["c_sampler_gather_w0"] = rate(forever(batches), args.batches)
+                out = torch.empty((BATCH, 1, 32, 32))
+
+                def into_out():
+                    for row in sampler.batches():
+                        ds.gather_f32(row, out=out.numpy())
+                        yield out
+                results["c_sampler_gather_out_w0"] = rate(forever(into_out), args.batches)
             else:
                 loader = DataLoader(ppt.PatchDataset(ds), batch_sampler=sampler, collate_fn=ppt.collate, **kw)
                 results["c_sampler_gather_w2"] = rate(forever(lambda: loader), args.batches)
