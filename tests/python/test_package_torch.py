@@ -155,10 +155,9 @@ def test_evaluate_equals_the_cli(ds, store):
         ppe.evaluate(ds, lambda x: x.reshape(len(x), -1), pairs="hard")
 
 
-def test_the_example_training_script_lowers_fpr95(tmp_path):
+def test_the_example_training_script_lowers_fpr95(synth_demo_store):
     # The synthetic demo (faces rendered, reconstructed and built), as the Rust example trains on.
-    store = tmp_path / "demo"
-    run_cli("demo", "--out", store, "--workspace", tmp_path / "ws", "--ref", REF)
+    store = synth_demo_store
     script = REPO / "examples" / "python" / "train_hardnet.py"
     proc = subprocess.run(
         [sys.executable, str(script), str(store), REF, "--steps", "200"],

@@ -16,7 +16,7 @@ import pytest
 import torchvision  # installed by .ci/run: this is the real client, never skipped
 from PIL import Image
 
-from pp_cli import object_path, require_bin, run_cli
+from pp_cli import object_path, run_cli
 
 REF = "demo"
 # torchvision's reader calls PIL's deprecated Image.getdata once per patch.
@@ -24,12 +24,8 @@ pytestmark = pytest.mark.filterwarnings("ignore:.*getdata is deprecated:Deprecat
 
 
 @pytest.fixture(scope="module")
-def store(tmp_path_factory) -> Path:
-    require_bin()
-    base = tmp_path_factory.mktemp("demo")
-    out = base / "store"
-    run_cli("demo", "--out", out, "--workspace", base / "ws", "--ref", REF)
-    return out
+def store(synth_demo_store) -> Path:
+    return synth_demo_store
 
 
 @pytest.fixture(scope="module")
