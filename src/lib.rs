@@ -55,6 +55,7 @@ pub mod eval;
 pub mod format;
 pub mod load;
 pub mod procedural;
+pub mod process;
 pub mod progress;
 pub mod rng;
 pub mod sample;

@@ -105,27 +105,15 @@ impl std::fmt::Debug for Remote {
 /// cannot use it (its threads did not survive the fork): it gets its own, and the parent's is
 /// leaked rather than dropped, since dropping would wait for threads the child does not have.
 fn runtime() -> Result<Arc<tokio::runtime::Runtime>> {
-    static RUNTIME: Mutex<Option<(u32, Arc<tokio::runtime::Runtime>)>> = Mutex::new(None);
-    // A poisoned lock only means a thread panicked while creating the runtime; retry creating.
-    let mut guard = RUNTIME.lock().unwrap_or_else(|p| p.into_inner());
-    let pid = std::process::id();
-    match guard.take() {
-        Some((owner, rt)) if owner == pid => {
-            *guard = Some((owner, rt.clone()));
-            return Ok(rt);
-        }
-        Some(stale) => std::mem::forget(stale),
-        None => {}
-    }
-    let rt = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .thread_name("porepatch-io")
-        .enable_all()
-        .build()
-        .map(Arc::new)
-        .map_err(|e| Error::io("<tokio runtime>", e))?;
-    *guard = Some((pid, rt.clone()));
-    Ok(rt)
+    static RUNTIME: crate::process::ProcessSlot<tokio::runtime::Runtime> = Mutex::new(None);
+    crate::process::per_process(&RUNTIME, || {
+        tokio::runtime::Builder::new_multi_thread()
+            .worker_threads(2)
+            .thread_name("porepatch-io")
+            .enable_all()
+            .build()
+            .map_err(|e| Error::io("<tokio runtime>", e))
+    })
 }
 
 /// Installs the TLS provider every HTTP client needs, before the first client is built (an
