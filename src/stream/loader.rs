@@ -425,6 +425,11 @@ struct Setup {
 }
 
 impl Setup {
+    /// A point stream (`views > 0`): its units are labels, each step's batch their views.
+    fn is_point_stream(&self) -> bool {
+        self.plan.order().options().views > 0
+    }
+
     /// A recycled buffer of the wanted kind, or a new one; `len` values long.
     fn buffer_u8(&self, len: usize) -> Vec<u8> {
         let mut v = match self.take(|d| matches!(d, BatchData::U8(_))) {
@@ -565,7 +570,7 @@ fn load_step(
     // A step is one batch: at most u32::MAX positions.
     let mut units = Vec::with_capacity((positions.end - positions.start) as usize);
     cursor.extend_indices(positions, &mut units);
-    let points = setup.plan.order().options().views > 0;
+    let points = setup.is_point_stream();
     let first_patch = |u: u32| -> Result<usize> {
         Ok(if points {
             ds.patches_of(u)?.start as usize
@@ -656,7 +661,7 @@ fn load(setup: &Setup, s: usize) -> Result<Arc<Resident>> {
     let range = ds.shard_range(s)?;
     let first = range.start;
     // A patch stream labels every index; a point stream's units are labels already.
-    let labels = if setup.plan.order().options().views > 0 {
+    let labels = if setup.is_point_stream() {
         Vec::new()
     } else {
         ds.labels_in(range.start as usize..range.end as usize)?
