@@ -60,7 +60,9 @@ def dump_bin():
     subprocess.run(
         ["cargo", "build", "--quiet", "--example", "colmap_dump"], cwd=REPO, check=True
     )
-    path = REPO / "target" / "debug" / "examples" / "colmap_dump"
+    # Where cargo put it: CARGO_TARGET_DIR when set (a target directory outside the checkout).
+    target = Path(os.environ.get("CARGO_TARGET_DIR") or REPO / "target")
+    path = target / "debug" / "examples" / "colmap_dump"
     assert path.is_file()
     return path
 
