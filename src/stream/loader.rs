@@ -14,6 +14,8 @@ use std::sync::mpsc::{sync_channel, Receiver, SyncSender};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 
+use rayon::ThreadPool;
+
 use super::views::views_of;
 use super::{Cursor, EpochOrder, EpochPlan, Layout, StreamOptions, StreamState, Topology};
 use crate::error::{Error, Result};
@@ -161,16 +163,42 @@ pub struct StreamLoader {
     rank: u32,
     loader: LoaderOptions,
     plan: EpochPlan,
-    /// Steps of `plan` the consumer has taken.
+    /// `Some(w)`: this loader is worker w of the rank and yields only its steps.
+    worker: Option<u32>,
+    /// One past the last step of `plan` the consumer has taken (with a worker, the steps
+    /// before it are the other workers', taken by the same consumer in step order).
     taken: u64,
     stats: Arc<LoaderStats>,
     pool: BufferPool,
+    /// Where the pipeline's parallel work runs (`None`: rayon's global pool).
+    threads: Option<Arc<ThreadPool>>,
     pipeline: Option<Pipeline>,
 }
 
 /// Pixel buffers handed back with [`StreamLoader::recycle`], reused by the decoder (a fresh
 /// buffer costs a page-faulting, zeroing allocation as large as the batch).
 type BufferPool = Arc<Mutex<Vec<BatchData>>>;
+
+/// Takes pixel buffers back for a loader's decoder to reuse ([`StreamLoader::recycler`]).
+#[derive(Clone)]
+pub struct Recycler(BufferPool);
+
+impl std::fmt::Debug for Recycler {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("Recycler")
+    }
+}
+
+impl Recycler {
+    /// Keeps `data` for a later batch (or drops it when enough buffers wait already).
+    pub fn give(&self, data: BatchData) {
+        if let Ok(mut pool) = self.0.lock() {
+            if pool.len() < POOL_BUFFERS {
+                pool.push(data);
+            }
+        }
+    }
+}
 
 /// Buffers kept for reuse: the batches in flight.
 const POOL_BUFFERS: usize = 4;
@@ -241,13 +269,65 @@ impl StreamLoader {
             rank,
             loader,
             plan,
+            worker: None,
             taken: 0,
             stats: Arc::new(LoaderStats::default()),
             pool: BufferPool::default(),
+            threads: None,
             pipeline: None,
         };
         me.check_cache()?;
         Ok(me)
+    }
+
+    /// Makes this loader worker `worker` of its rank's `topology.workers` loader workers: it
+    /// yields only the steps t ≡ `worker` (mod K) (SPEC.md §9.3), and K loaders, one per
+    /// worker, yield between them the rank's stream, which a consumer taking their batches in
+    /// turn (as a PyTorch `DataLoader` does) receives in step order. Its
+    /// [`state`](Self::state) then assumes the steps before its last one were taken from the
+    /// other workers: the state of that consumer. Without this call a loader yields every step.
+    pub fn for_worker(mut self, worker: u32) -> Result<Self> {
+        let workers = self.topology.workers;
+        if worker >= workers {
+            return Err(Error::input(
+                "stream worker",
+                worker,
+                format!("must be < workers = {workers}"),
+            ));
+        }
+        self.pipeline = None;
+        self.worker = Some(worker);
+        Ok(self)
+    }
+
+    /// Runs the pipeline's parallel work (the gathers) on `pool` instead of rayon's global
+    /// pool: a process that may `fork` (Python, a PyTorch DataLoader) needs a pool of its own
+    /// in each process ([`crate::process::per_process`]), as the global pool's threads stay in
+    /// the parent.
+    pub fn on_pool(mut self, pool: Arc<ThreadPool>) -> Self {
+        self.pipeline = None;
+        self.threads = Some(pool);
+        self
+    }
+
+    /// Steps between two of this loader's: K for a worker, else 1.
+    fn stride(&self) -> u64 {
+        match self.worker {
+            Some(_) => u64::from(self.topology.workers),
+            None => 1,
+        }
+    }
+
+    /// The next step this loader yields: the first of its steps at or after `taken`.
+    fn next_step(&self) -> u64 {
+        match self.worker {
+            Some(w) => {
+                let k = u64::from(self.topology.workers);
+                let behind = (u64::from(w) + k - self.taken % k) % k;
+                self.taken.saturating_add(behind)
+            }
+            None => self.taken,
+        }
     }
 
     /// Refuses a cache whose limit cannot hold the shards the pipeline may hold at once.
@@ -292,11 +372,13 @@ impl StreamLoader {
     /// Hands a consumed batch's pixel buffer back for reuse (optional; saves an allocation
     /// and a page-faulting zero fill per batch).
     pub fn recycle(&self, batch: StreamBatch) {
-        if let Ok(mut pool) = self.pool.lock() {
-            if pool.len() < POOL_BUFFERS {
-                pool.push(batch.data);
-            }
-        }
+        self.recycler().give(batch.data);
+    }
+
+    /// A handle that takes pixel buffers back for reuse from anywhere (e.g. when the array
+    /// that a consumer wrapped a batch's buffer in is freed).
+    pub fn recycler(&self) -> Recycler {
+        Recycler(Arc::clone(&self.pool))
     }
 
     /// The pipeline's counters.
@@ -353,12 +435,14 @@ impl StreamLoader {
             dataset: Arc::clone(&self.dataset),
             plan: self.plan.clone(),
             rank: self.rank,
-            first_step: self.taken,
+            first_step: self.next_step(),
+            stride: self.stride(),
             decode: self.loader.decode,
             keep_mapped,
             inline,
             stats: Arc::clone(&self.stats),
             pool: Arc::clone(&self.pool),
+            threads: self.threads.clone(),
         };
         self.pipeline
             .get_or_insert_with(|| Pipeline::start(setup, self.loader.prefetch))
@@ -372,14 +456,16 @@ impl Iterator for StreamLoader {
     /// error (a shard that fails its checks, a download that failed after retries) names the
     /// shard and ends the epoch's pipeline.
     fn next(&mut self) -> Option<Result<StreamBatch>> {
-        if self.taken >= self.plan.steps() {
+        if self.next_step() >= self.plan.steps() {
+            // A worker whose last step came before the epoch's last: the epoch is done.
+            self.taken = self.plan.steps();
             self.pipeline = None;
             return None;
         }
         let received = self.start_pipeline().batches.recv();
         match received {
             Ok(Ok(batch)) => {
-                self.taken += 1;
+                self.taken = batch.step + 1;
                 Some(Ok(batch))
             }
             Ok(Err(e)) => {
@@ -415,6 +501,8 @@ struct Setup {
     plan: EpochPlan,
     rank: u32,
     first_step: u64,
+    /// Steps from one job to the next (a worker's K).
+    stride: u64,
     decode: Decode,
     keep_mapped: bool,
     /// Every shard of the epoch is mapped already: making a job maps nothing and never
@@ -422,9 +510,20 @@ struct Setup {
     inline: bool,
     stats: Arc<LoaderStats>,
     pool: BufferPool,
+    threads: Option<Arc<ThreadPool>>,
 }
 
 impl Setup {
+    /// Runs `f` (a step's loads or its decode) on the loader's pool when it has one: the
+    /// pipeline thread waits while the pool's threads work. (The loops themselves stay off
+    /// the pool: a loop blocked on a channel would hold a pool thread.)
+    fn on_pool<T: Send>(&self, f: impl FnOnce() -> T + Send) -> T {
+        match &self.threads {
+            Some(pool) => pool.install(f),
+            None => f(),
+        }
+    }
+
     /// A point stream (`views > 0`): its units are labels, each step's batch their views.
     fn is_point_stream(&self) -> bool {
         self.plan.order().options().views > 0
@@ -531,11 +630,13 @@ impl Drop for Pipeline {
 fn step_loop(setup: &Setup, stop: &AtomicBool, mut emit: impl FnMut(Result<Job>) -> bool) {
     let mut cursor: Cursor = setup.plan.order().cursor();
     let mut resident: HashMap<usize, Arc<Resident>> = HashMap::new();
-    for step in setup.first_step..setup.plan.steps() {
+    // Invariant: the stride is K ≥ 1 (Topology::check) or 1.
+    let stride = usize::try_from(setup.stride).unwrap_or(usize::MAX);
+    for step in (setup.first_step..setup.plan.steps()).step_by(stride) {
         if stop.load(Ordering::Relaxed) {
             return;
         }
-        let job = load_step(setup, &mut cursor, &mut resident, step);
+        let job = setup.on_pool(|| load_step(setup, &mut cursor, &mut resident, step));
         let failed = job.is_err();
         if !emit(job) || failed {
             return;
@@ -553,7 +654,7 @@ fn fetch_loop(setup: &Setup, stop: &AtomicBool, out: &SyncSender<Result<Job>>) {
 fn inline_loop(setup: &Setup, stop: &AtomicBool, out: &SyncSender<Result<StreamBatch>>) {
     step_loop(setup, stop, |job| {
         setup.stats.inline_steps.fetch_add(1, Ordering::Relaxed);
-        let batch = job.and_then(|job| decode(setup, job));
+        let batch = job.and_then(|job| setup.on_pool(|| decode(setup, job)));
         let failed = batch.is_err();
         out.send(batch).is_ok() && !failed
     });
@@ -710,7 +811,7 @@ fn point_views(
 /// Decode thread: each job's pixels gathered (in parallel) into its batch.
 fn decode_loop(setup: &Setup, jobs: &Receiver<Result<Job>>, out: &SyncSender<Result<StreamBatch>>) {
     for job in jobs {
-        let batch = job.and_then(|job| decode(setup, job));
+        let batch = job.and_then(|job| setup.on_pool(|| decode(setup, job)));
         let failed = batch.is_err();
         if out.send(batch).is_err() || failed {
             return;

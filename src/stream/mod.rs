@@ -66,7 +66,9 @@ mod views;
 
 use serde::{Deserialize, Serialize};
 
-pub use loader::{BatchData, Decode, LoaderOptions, LoaderStats, StreamBatch, StreamLoader};
+pub use loader::{
+    BatchData, Decode, LoaderOptions, LoaderStats, Recycler, StreamBatch, StreamLoader,
+};
 pub use order::{Cursor, EpochOrder, Layout};
 pub use state::{StreamState, STATE_FORMAT};
 pub use views::point_views_of;

@@ -259,6 +259,18 @@ def test_a_remote_store_opens_by_url_through_its_cache(store, ds, s3_endpoint, t
     assert remote.points().equals(ds.points())
     back = pickle.loads(pickle.dumps(remote))
     np.testing.assert_array_equal(back[5], ds[5])
+    # Streamed by two DataLoader workers sharing the cache: the local stream's batches.
+    import porepatch.torch as ppt
+
+    local = [b["indices"] for b in ppt.StreamingPatchDataset(ds, 256, seed=2)]
+    loader = ppt.StreamingDataLoader(ppt.StreamingPatchDataset(remote, 256, seed=2),
+                                     num_workers=2, timeout=60)
+    streamed = list(loader)
+    assert len(streamed) == len(local)
+    for got, want in zip(streamed, local):
+        np.testing.assert_array_equal(got["indices"].numpy(), want.numpy())
+    np.testing.assert_array_equal(streamed[3]["patches"].numpy(),
+                                  ds.gather_f32(local[3].numpy()))
     with pytest.raises(porepatch.Error):
         porepatch.open(f"s3://{bucket}/elsewhere", ref=REF, cache_dir=str(tmp_path / "c2"),
                        options={**settings, "retries": "0"})

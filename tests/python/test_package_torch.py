@@ -109,10 +109,13 @@ def _ddp_worker(rank, store, port, out):
     dist.all_reduce(steps, op=dist.ReduceOp.MAX)
     assert int(steps) == len(s), "every rank runs the same number of batches"
     np.save(os.path.join(out, f"rank{rank}.npy"), s.batches())
+    stream = ppt.StreamingPatchDataset(ds, 64, seed=5)  # also from torch.distributed
+    assert (stream.rank, stream.world_size) == (rank, 2)
+    np.save(os.path.join(out, f"stream{rank}.npy"), np.stack([b["indices"] for b in stream]))
     dist.destroy_process_group()
 
 
-def test_two_gloo_processes_partition_points_with_no_overlap(store, ds, tmp_path):
+def test_two_gloo_processes_partition_points_and_streams_with_no_overlap(store, ds, tmp_path):
     import socket
 
     sock = socket.socket()
@@ -128,6 +131,11 @@ def test_two_gloo_processes_partition_points_with_no_overlap(store, ds, tmp_path
     # Together they are the one-process global batches' points, split.
     local = ppt.PointBatchSampler(ds, batch_size=16, seed=5, rank=0, world_size=2)
     np.testing.assert_array_equal(local.batches(), r0)
+    # The stream's ranks: the same steps, disjoint, each as a one-process rank would be.
+    s0, s1 = (np.load(tmp_path / f"stream{r}.npy") for r in (0, 1))
+    assert s0.shape == s1.shape and not set(s0.ravel().tolist()) & set(s1.ravel().tolist())
+    one = ppt.StreamingPatchDataset(ds, 64, seed=5, rank=1, world_size=2)
+    np.testing.assert_array_equal(np.stack([b["indices"] for b in one]), s1)
 
 
 def test_metrics_equal_scikit_learn():

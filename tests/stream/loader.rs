@@ -359,3 +359,70 @@ fn a_point_stream_resumes_exactly() {
     bad.tail = porepatch::stream::Tail::Pad;
     assert!(StreamLoader::new(ds, bad, t, 0, u8_loader()).is_err());
 }
+
+#[test]
+fn workers_yield_their_steps_and_in_turn_make_the_rank_stream() {
+    let dir = tempfile::tempdir().unwrap();
+    let ds = version(dir.path());
+    let o = opts(4);
+    for (w, k, b, start) in [(1, 2, 40, 0), (2, 3, 16, 96), (3, 1, 20, 0), (1, 4, 8, 8)] {
+        let t = Topology {
+            world_size: w,
+            workers: k,
+            batch_size: b,
+        };
+        let state = StreamState {
+            samples_seen: start,
+            ..StreamState::start(ds.id(), o.clone(), 2)
+        };
+        for rank in [0, w - 1] {
+            let whole: Vec<StreamBatch> =
+                StreamLoader::resume(Arc::clone(&ds), &state, t, rank, u8_loader())
+                    .unwrap()
+                    .map(Result::unwrap)
+                    .collect();
+            // Each worker on a pool of its own, as each DataLoader worker process has.
+            let mut workers: Vec<StreamLoader> = (0..k)
+                .map(|wk| {
+                    let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build();
+                    StreamLoader::resume(Arc::clone(&ds), &state, t, rank, u8_loader())
+                        .unwrap()
+                        .for_worker(wk)
+                        .unwrap()
+                        .on_pool(Arc::new(pool.unwrap()))
+                })
+                .collect();
+            // A DataLoader's consumer: one batch from each worker in turn.
+            let mut turn = Vec::new();
+            for (step, want) in whole.iter().enumerate() {
+                let wk = step % k as usize;
+                let got = workers[wk].next().unwrap().unwrap();
+                assert_eq!(
+                    got.step, step as u64,
+                    "worker {wk} yields step t ≡ {wk} mod {k}"
+                );
+                assert_eq!(&got, want, "W={w} K={k} rank {rank} step {step}");
+                let consumer = start + (step as u64 + 1) * t.global_batch();
+                let s = workers[wk].state();
+                if step + 1 < whole.len() {
+                    assert_eq!((s.epoch, s.samples_seen), (2, consumer));
+                }
+                turn.push(got);
+            }
+            for (wk, l) in workers.iter_mut().enumerate() {
+                assert!(l.next().is_none(), "worker {wk} has no step left");
+                let s = l.state();
+                assert_eq!((s.epoch, s.samples_seen), (3, 0), "then the next epoch");
+            }
+            assert_eq!(turn.len(), whole.len());
+        }
+    }
+    let t = Topology {
+        world_size: 1,
+        workers: 2,
+        batch_size: 8,
+    };
+    let l = StreamLoader::new(Arc::clone(&ds), o, t, 0, u8_loader()).unwrap();
+    let err = l.for_worker(2).unwrap_err().to_string();
+    assert!(err.contains("must be < workers = 2"), "{err}");
+}

@@ -102,7 +102,7 @@ impl Indices<'_> {
     }
 }
 
-fn normalize_of(name: &str) -> PyResult<Normalize> {
+pub(crate) fn normalize_of(name: &str) -> PyResult<Normalize> {
     match name {
         "per_patch" => Ok(Normalize::PerPatch),
         "unit" => Ok(Normalize::Unit),
@@ -163,6 +163,11 @@ impl Dataset {
     /// The Rust dataset.
     pub(crate) fn inner(&self) -> &porepatch::Dataset {
         &self.inner
+    }
+
+    /// The Rust dataset, shared.
+    pub(crate) fn shared(&self) -> Arc<porepatch::Dataset> {
+        Arc::clone(&self.inner)
     }
 
     /// `i` as an index (negative from the end), or an `IndexError`.

@@ -10,6 +10,7 @@ mod errors;
 mod metrics;
 mod pool;
 mod sampler;
+mod stream;
 
 use pyo3::prelude::*;
 
@@ -19,6 +20,9 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<dataset::Dataset>()?;
     m.add_class::<dataset::ShardPixels>()?;
     m.add_class::<sampler::PointBatchSampler>()?;
+    m.add_class::<stream::Stream>()?;
+    m.add_class::<stream::BatchPixels>()?;
+    m.add_function(wrap_pyfunction!(stream::check_stream_state, m)?)?;
     m.add_function(wrap_pyfunction!(dataset::open, m)?)?;
     m.add_function(wrap_pyfunction!(metrics::fpr_at_recall, m)?)?;
     m.add_function(wrap_pyfunction!(metrics::roc_auc, m)?)?;

@@ -10,7 +10,8 @@ use porepatch::process::{per_process, ProcessSlot};
 use pyo3::prelude::*;
 use rayon::{ThreadPool, ThreadPoolBuilder};
 
-fn pool() -> Option<Arc<ThreadPool>> {
+/// This process's pool (`None` when none could be built).
+pub fn pool() -> Option<Arc<ThreadPool>> {
     static POOL: ProcessSlot<ThreadPool> = Mutex::new(None);
     per_process(&POOL, || {
         ThreadPoolBuilder::new()

@@ -1,5 +1,6 @@
-"""PyTorch front ends: a map-style dataset for ``DataLoader`` and the HardNet/HyNet point-batch
-sampler, DDP-aware. torch is imported when this module is.
+"""PyTorch front ends, DDP-aware: a map-style dataset for ``DataLoader``, the HardNet/HyNet
+point-batch sampler, and the Rust stream as an ``IterableDataset`` (:class:`StreamingPatchDataset`,
+resumable). torch is imported when this module is.
 
 A HardNet/HyNet training loop, one ``gather_f32`` per batch (the fastest path)::
 
@@ -20,16 +21,24 @@ Or through a ``DataLoader`` with workers (each worker re-opens the store)::
 
 from __future__ import annotations
 
-import os
-from typing import Iterator, List, Optional, Sequence, Tuple
+from collections.abc import Sequence
+from typing import Iterator, List, Optional, Tuple
 
 import numpy as np
 import torch
 import torch.utils.data
 
 from . import Dataset, _native
+from ._per_process import OpenedHere
+from ._torch_stream import StreamingDataLoader, StreamingPatchDataset, _rank_and_world
 
-__all__ = ["PatchDataset", "PointBatchSampler", "collate"]
+__all__ = [
+    "PatchDataset",
+    "PointBatchSampler",
+    "StreamingDataLoader",
+    "StreamingPatchDataset",
+    "collate",
+]
 
 
 class PatchDataset(torch.utils.data.Dataset):
@@ -51,9 +60,7 @@ class PatchDataset(torch.utils.data.Dataset):
         size: int = 32,
         normalize: str = "per_patch",
     ) -> None:
-        self._dataset: Optional[Dataset] = dataset
-        self._args = dataset._args[:1] + (dataset.id,) + dataset._args[2:]
-        self._pid = os.getpid()
+        self._handle = OpenedHere(dataset)
         self.indices = None if indices is None else np.asarray(indices, dtype=np.int64)
         self.size, self.normalize = int(size), str(normalize)
         self._len = len(dataset)
@@ -61,19 +68,15 @@ class PatchDataset(torch.utils.data.Dataset):
 
     def __getstate__(self) -> dict:
         state = dict(self.__dict__)
-        state["_dataset"] = state["_labels"] = None  # re-opened where they are used
+        state["_labels"] = None  # read again where it is used
         return state
 
     @property
     def dataset(self) -> Dataset:
         """The dataset, opened in this process."""
-        if self._dataset is None or self._pid != os.getpid():
-            store, version, cache_dir, cache_limit, options = self._args
-            self._dataset = Dataset(
-                store, version, cache_dir=cache_dir, cache_limit=cache_limit, options=options
-            )
-            self._pid, self._labels = os.getpid(), None
-        return self._dataset
+        if self._handle.fresh:
+            self._labels = None
+        return self._handle.get()
 
     @property
     def labels(self) -> np.ndarray:
@@ -94,25 +97,52 @@ class PatchDataset(torch.utils.data.Dataset):
         (patch, label), = self.__getitems__([j])
         return patch, label
 
-    def __getitems__(self, items: Sequence[int]) -> List[Tuple[torch.Tensor, int]]:
+    def __getitems__(self, items: Sequence[int]) -> Sequence[Tuple[torch.Tensor, int]]:
         idx = self._global(items)
-        x = torch.from_numpy(self.dataset.gather_f32(idx, self.size, self.normalize))
+        x = _batch_tensor((len(idx), 1, self.size, self.size))
+        self.dataset.gather_f32(idx, self.size, self.normalize, out=x.numpy())
         labels = self.labels[idx]
         return _Gathered(x, torch.from_numpy(labels.astype(np.int64)))
 
 
-class _Gathered(list):
-    """A batch as ``__getitems__`` returns it: the list of ``(patch, label)`` samples a
-    DataLoader expects, holding the gathered tensors, so :func:`collate` returns them as they
-    are instead of stacking the samples again."""
+def _batch_tensor(shape: Tuple[int, ...]) -> torch.Tensor:
+    """An empty float32 batch; in a DataLoader worker, in shared memory (as ``default_collate``
+    makes its batches there), so sending it to the main process copies nothing."""
+    if torch.utils.data.get_worker_info() is None:
+        return torch.empty(shape)
+    numel = int(np.prod(shape))
+    storage = torch.empty(0)._typed_storage()._new_shared(numel, device="cpu")
+    return torch.empty(0).new(storage).resize_(shape)
 
-    def __init__(self, x: torch.Tensor, labels: torch.Tensor) -> None:
-        super().__init__(zip(x.unbind(0), labels.tolist()))
-        self.x, self.labels = x, labels
+
+class _Gathered(Sequence):
+    """A batch as ``__getitems__`` returns it: the sequence of ``(patch, label)`` samples a
+    DataLoader expects, holding the gathered tensors, so :func:`collate` returns them as they
+    are instead of stacking the samples again (the samples are made only if asked for)."""
+
+    def __init__(self, x: torch.Tensor, labels) -> None:
+        self.x = x
+        self.labels = torch.from_numpy(labels) if isinstance(labels, np.ndarray) else labels
+        self._samples: Optional[List[Tuple[torch.Tensor, int]]] = None
+
+    def _list(self) -> List[Tuple[torch.Tensor, int]]:
+        if self._samples is None:
+            self._samples = list(zip(self.x.unbind(0), self.labels.tolist()))
+        return self._samples
+
+    def __len__(self) -> int:
+        return len(self.labels)
+
+    def __getitem__(self, j):
+        return self._list()[j]
+
+    def __iter__(self):
+        return iter(self._list())
 
     def __reduce__(self):
-        # From a worker: two tensors, not a thousand views of one.
-        return (_Gathered, (self.x, self.labels))
+        # From a worker: the pixels in shared memory, the labels (8 KB) inline — a second
+        # shared tensor would cost a second file-descriptor hand-over per batch.
+        return (_Gathered, (self.x, self.labels.numpy()))
 
 
 def collate(samples):
@@ -122,16 +152,6 @@ def collate(samples):
     if isinstance(samples, _Gathered):
         return samples.x, samples.labels
     return torch.utils.data.default_collate(samples)
-
-
-def _rank_and_world(rank: Optional[int], world_size: Optional[int]) -> Tuple[int, int]:
-    dist = torch.distributed
-    live = dist.is_available() and dist.is_initialized()
-    if world_size is None:
-        world_size = dist.get_world_size() if live else 1
-    if rank is None:
-        rank = dist.get_rank() if live else 0
-    return int(rank), int(world_size)
 
 
 class PointBatchSampler(torch.utils.data.Sampler):
