@@ -48,6 +48,9 @@ class PointBatchSampler:
     def batch(self, epoch: int, step: int) -> Tuple[np.ndarray, np.ndarray]: ...
     def epoch(self, epoch: int) -> np.ndarray: ...
 
+class BatchPixels:
+    """Owns one streamed batch's pixels: the base of its array; hands them back when freed."""
+
 class Stream:
     def __init__(
         self,
