@@ -175,6 +175,18 @@ pub enum Error {
         /// The rule broken, with the offending value.
         reason: String,
     },
+    /// A COLMAP database (`database.db`, SQLite) that could not be opened or queried: not a
+    /// database, corrupt, or without the tables COLMAP writes.
+    #[error("COLMAP database {}: {op}: {source}", path.display())]
+    Database {
+        /// The database file.
+        path: PathBuf,
+        /// What was being done (`open`, or the SQL statement).
+        op: String,
+        /// SQLite's error.
+        #[source]
+        source: rusqlite::Error,
+    },
     /// A patch index outside the dataset or view.
     #[error("patch index {index} out of range (len {len})")]
     IndexOutOfRange {

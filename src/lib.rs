@@ -12,6 +12,8 @@
 //!                                                                         ▼
 //!   sample (point batches, hardest / geometric negatives) · describe (raw, SIFT, PSIFT, .pt)
 //!   eval (FPR95, AUC, AP, mining → pairs_hard) · convert (UBC PhotoTour) · tensor (feature tch)
+//!   diff (two versions: lineage, Table 2, subjects, objects, persisted points, pairs)
+//!   dmce (reconstruction metrics over subjects, the paper's selection rule)
 //! ```
 //!
 //! ```no_run
@@ -38,7 +40,9 @@
 //! | [`load`] | [`Dataset`], [`OpenOptions`]/[`Residency`], [`View`], [`Normalize`], [`load::verify_store`] |
 //! | [`sample`], [`describe`], [`eval`] | batch samplers; descriptors; FPR95/AUC/AP, mining, [`eval::derive_with_hard_pairs`] |
 //! | [`convert`] | UBC PhotoTour export/import |
-//! | [`colmap`], [`build`], [`synth`], [`procedural`] | the producing side: COLMAP I/O, ConstructPatchDataset, synthetic faces |
+//! | [`diff`] | [`diff::diff`] of two versions into a [`diff::VersionDiff`] (JSON, text, Markdown) |
+//! | [`colmap`], [`build`], [`synth`], [`procedural`] | the producing side: COLMAP I/O and ETH metrics ([`colmap::recon_metrics`]), ConstructPatchDataset, synthetic faces |
+//! | [`dmce`] | the Data-Model Co-Evolution loop: [`dmce::metrics_table`], [`dmce::select`] |
 //!
 //! The on-disk format is specified normatively in `SPEC.md` (format `porepatch/2`: byte-exact
 //! shards, canonical Parquet tables and RFC 8785 manifests, so every writer produces the same
@@ -50,6 +54,8 @@ pub mod build;
 pub mod colmap;
 pub mod convert;
 pub mod describe;
+pub mod diff;
+pub mod dmce;
 pub mod error;
 pub mod eval;
 pub mod format;

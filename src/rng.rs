@@ -1,5 +1,5 @@
 //! SplitMix64 (Steele, Lea & Flood 2014): the one random generator of the format. Pairs
-//! (SPEC.md §4.4), bootstrap replicates (§8.4), samplers and synthetic data all draw from it, so
+//! (SPEC.md §4.4), bootstrap replicates (§8.5), samplers and synthetic data all draw from it, so
 //! any implementation that follows the spec reproduces them bit for bit.
 //!
 //! It implements `rand_core` 0.10's [`rand_core::TryRng`] (hence

@@ -521,7 +521,7 @@ fn catalogue() -> Vec<Case> {
             &["patches0000.bmp", "24"],
             |_| bmp_err(|b| b[28..30].copy_from_slice(&24u16.to_le_bytes())),
         ),
-        // --- distance files (SPEC.md §8.5)
+        // --- distance files (SPEC.md §8.6)
         case("npy: magic", "Parse", &["d.npy", "magic"], |_| {
             npy_err(b"NOTNUMPY..")
         }),

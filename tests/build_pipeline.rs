@@ -366,3 +366,35 @@ fn depth_maps_geometry_and_keypoint_files_replace_missing_inputs() {
     // s001 is the test subject: its pairs still show matching skin.
     assert!(positive_ncc(&ds) > 0.4, "{}", positive_ncc(&ds));
 }
+
+#[test]
+fn image_names_that_leave_the_image_directory_fail_the_subject() {
+    let dir = tempfile::tempdir().unwrap();
+    let ws = dir.path().join("ws");
+    synth(&ws, 1, 0);
+    let subjects = read_subjects(&ws.join("subjects.toml")).unwrap();
+    let model = subjects[0].workspace.join("sparse").join("0");
+    // A file outside images/ that the hostile name points at: it must never be read.
+    std::fs::copy(
+        subjects[0].workspace.join("images").join("cam_01.png"),
+        subjects[0].workspace.join("outside.png"),
+    )
+    .unwrap();
+    let mut rec = porepatch::colmap::read_model(&model).unwrap();
+    let first = *rec.images.keys().next().unwrap();
+    rec.images.get_mut(&first).unwrap().name = "../outside.png".into();
+    for ext in ["bin", "txt"] {
+        for f in ["cameras", "images", "points3D"] {
+            let _ = std::fs::remove_file(model.join(format!("{f}.{ext}")));
+        }
+    }
+    porepatch::colmap::write::write_binary(&model, &rec).unwrap();
+    let store = Store::create(dir.path().join("store"), porepatch::Encoding::Raw).unwrap();
+    let report = build(&ws, &store, false);
+    assert_eq!(report.failed.len(), 1, "{:?}", report.failed);
+    let reason = &report.failed[0].1;
+    assert!(
+        reason.contains("../outside.png") && reason.contains("relative path inside"),
+        "{reason}"
+    );
+}

@@ -100,7 +100,7 @@ fn text_truncated_at_every_offset_never_panics() {
 #[test]
 fn unknown_camera_model_is_refused_not_guessed() {
     let full = Files::of(&small_model(), "bin");
-    for id in [12i32, 99, -1] {
+    for id in [18i32, 99, -1] {
         let mut files = full.clone();
         // u64 count, then camera 1: u32 camera_id, i32 model.
         files.cameras[12..16].copy_from_slice(&id.to_le_bytes());
@@ -115,14 +115,14 @@ fn unknown_camera_model_is_refused_not_guessed() {
     }
     let mut files = Files::of(&small_model(), "txt");
     let text = String::from_utf8(files.cameras.clone()).unwrap();
+    // A 4.x name is read (its parameter count is known), so a PINHOLE line renamed to
+    // SIMPLE_DIVISION (4 parameters either way) parses.
     files.cameras = text.replace("PINHOLE", "SIMPLE_DIVISION").into_bytes();
-    let msg = message(read_text_from_bytes(&files.bytes()));
+    assert!(read_text_from_bytes(&files.bytes()).is_ok());
+    files.cameras = text.replace("PINHOLE", "EUCM").into_bytes();
     assert_has(
-        &msg,
-        &[
-            "cameras.txt: line 4, camera 1: ",
-            "unsupported camera model 12",
-        ],
+        &message(read_text_from_bytes(&files.bytes())),
+        &["cameras.txt: line 4, camera 1: "],
     );
     files.cameras = text.replace("PINHOLE", "PINHOLEX").into_bytes();
     assert_has(

@@ -37,6 +37,40 @@ fn reference(model: CameraModel, p: &[f64], x: f64, y: f64, z: f64) -> [f64; 2] 
         (a, b)
     };
     match model {
+        SimpleDivision | Division => {
+            // Fitzgibbon's division model: the undistorted point is x_d / (1 + k·|x_d|²), so
+            // the distorted radius solves k·r_u·r_d² − r_d + r_u = 0 (the root that tends to
+            // r_u as k → 0).
+            let (f, g, cx, cy, k) = if model == SimpleDivision {
+                (p[0], p[0], p[1], p[2], p[3])
+            } else {
+                (p[0], p[1], p[2], p[3], p[4])
+            };
+            let s = if r == 0.0 || k == 0.0 {
+                1.0
+            } else {
+                (1.0 - (1.0 - 4.0 * k * r2).sqrt()) / (2.0 * k * r2)
+            };
+            [f * a * s + cx, g * b * s + cy]
+        }
+        SimpleFisheye => [p[0] * fa + p[1], p[0] * fb + p[2]],
+        Fisheye => [p[0] * fa + p[2], p[1] * fb + p[3]],
+        Eucm => {
+            // Khomutenko, Garcia & Martinet (2016): d = √(β(x² + y²) + z²),
+            // m = (x, y) / (α·d + (1 − α)·z).
+            let (alpha, beta) = (p[4], p[5]);
+            let d = (beta * (x * x + y * y) + z * z).sqrt();
+            let m = alpha * d + (1.0 - alpha) * z;
+            [p[0] * x / m + p[2], p[1] * y / m + p[3]]
+        }
+        Equirectangular => {
+            // Longitude from +z towards +x, latitude up (−y), over the full image.
+            let n = (x * x + y * y + z * z).sqrt();
+            let lon = x.atan2(z);
+            let lat = (-y / n).asin();
+            let pi = std::f64::consts::PI;
+            [p[0] * (lon / (2.0 * pi) + 0.5), p[1] * (0.5 - lat / pi)]
+        }
         SimplePinhole => [p[0] * a + p[1], p[0] * b + p[2]],
         Pinhole => [p[0] * a + p[2], p[1] * b + p[3]],
         SimpleRadial => {
@@ -122,6 +156,12 @@ fn params(model: CameraModel) -> Vec<f64> {
     match model {
         SimplePinhole => vec![500.0, 320.0, 240.0],
         Pinhole => vec![500.0, 520.0, 320.0, 240.0],
+        SimpleDivision => vec![500.0, 320.0, 240.0, -0.08],
+        Division => vec![500.0, 520.0, 320.0, 240.0, 0.05],
+        SimpleFisheye => vec![500.0, 320.0, 240.0],
+        Fisheye => vec![500.0, 520.0, 320.0, 240.0],
+        Eucm => vec![500.0, 520.0, 320.0, 240.0, 0.6, 1.1],
+        Equirectangular => vec![640.0, 480.0],
         SimpleRadial => vec![500.0, 320.0, 240.0, -0.05],
         Radial => vec![500.0, 320.0, 240.0, -0.05, 0.01],
         OpenCv => vec![500.0, 520.0, 320.0, 240.0, -0.05, 0.01, 0.002, -0.001],
@@ -157,6 +197,12 @@ fn model_table_matches_colmap() {
         ("RADIAL_FISHEYE", 5),
         ("THIN_PRISM_FISHEYE", 12),
         ("RAD_TAN_THIN_PRISM_FISHEYE", 16),
+        ("SIMPLE_DIVISION", 4),
+        ("DIVISION", 5),
+        ("SIMPLE_FISHEYE", 3),
+        ("FISHEYE", 4),
+        ("EUCM", 6),
+        ("EQUIRECTANGULAR", 2),
     ];
     for (id, (name, n)) in expected.iter().enumerate() {
         let m = CameraModel::from_id(id as i32).unwrap();
@@ -164,7 +210,7 @@ fn model_table_matches_colmap() {
         assert_eq!(CameraModel::from_name(name), Some(m));
         assert_eq!(params(m).len(), *n, "{name}");
     }
-    assert_eq!(CameraModel::from_id(12), None);
+    assert_eq!(CameraModel::from_id(18), None);
     assert_eq!(CameraModel::from_id(-1), None);
 }
 
@@ -213,8 +259,13 @@ fn hand_computed_values() {
                 | CameraModel::Radial
                 | CameraModel::SimpleRadialFisheye
                 | CameraModel::RadialFisheye
+                | CameraModel::SimpleDivision
+                | CameraModel::SimpleFisheye
         );
-        let (cx, cy) = if single_focal {
+        let (cx, cy) = if model == CameraModel::Equirectangular {
+            // The forward axis is the image centre.
+            (p[0] / 2.0, p[1] / 2.0)
+        } else if single_focal {
             (p[1], p[2])
         } else {
             (p[2], p[3])
@@ -247,16 +298,43 @@ fn fov_small_omega_and_small_radius_branches() {
 fn rejects_points_at_or_behind_the_camera_and_bad_parameters() {
     for model in CameraModel::ALL {
         let cam = camera(model, &params(model));
-        for w in [0.0, -1.0, f64::EPSILON / 2.0, f64::NAN, -f64::INFINITY] {
-            assert_eq!(cam.project([0.1, 0.1, w]), None, "{model:?} w={w}");
-        }
-        assert!(cam.project([0.1, 0.1, f64::EPSILON]).is_some());
-        assert_eq!(cam.project([f64::NAN, 0.1, 1.0]), None);
         let mut short = cam.clone();
         short.params.pop();
         assert_eq!(short.project([0.1, 0.1, 1.0]), None, "{model:?}");
         assert_eq!(short.unproject([10.0, 10.0]), None);
+        if model == CameraModel::Equirectangular {
+            continue; // Sees every direction: its_own_rules below.
+        }
+        for w in [0.0, -1.0, f64::EPSILON / 2.0, f64::NAN, -f64::INFINITY] {
+            assert_eq!(cam.project([0.1, 0.1, w]), None, "{model:?} w={w}");
+        }
+        // Just in front of the camera, in a direction every model images (a division model
+        // with k > 0 has no image for rays far off-axis, like [0.1, 0.1, ε]).
+        let e = f64::EPSILON;
+        assert!(cam.project([0.1 * e, 0.1 * e, e]).is_some(), "{model:?}");
+        assert_eq!(cam.project([f64::NAN, 0.1, 1.0]), None);
     }
+}
+
+#[test]
+fn newer_models_follow_their_own_rules() {
+    use CameraModel::*;
+    // EQUIRECTANGULAR sees the whole sphere: behind the camera is the image's left/right edge,
+    // straight up is the top row; only the zero direction fails; lifting works only forwards.
+    let eq = camera(Equirectangular, &params(Equirectangular));
+    let back = eq.project([0.0, 0.0, -1.0]).unwrap();
+    assert!((back[0] - 640.0).abs() < 1e-9 && (back[1] - 240.0).abs() < 1e-9);
+    let up = eq.project([0.0, -1.0, 0.0]).unwrap();
+    assert!(up[1].abs() < 1e-9);
+    assert_eq!(eq.project([0.0, 0.0, 0.0]), None);
+    assert_eq!(eq.unproject(back), None);
+    // A strongly barrel-distorted division camera has no projection for wide rays (negative
+    // discriminant), and an EUCM with α = 1 rejects the rays its denominator cannot carry.
+    let div = camera(Division, &[500.0, 500.0, 320.0, 240.0, 2.0]);
+    assert!(div.project([0.1, 0.0, 1.0]).is_some());
+    assert_eq!(div.project([1.0, 0.0, 1.0]), None);
+    let eucm = camera(Eucm, &[500.0, 500.0, 320.0, 240.0, 1.0, 1.0]);
+    assert_eq!(eucm.unproject([320.0 + 500.0 * 1.5, 240.0]), None);
 }
 
 #[test]

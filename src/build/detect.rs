@@ -10,8 +10,8 @@
 //! 2. per octave, `scales_per_octave + 3` Gaussian levels by incremental separable blur, and
 //!    their differences (the DoG stack); octave `o + 1` starts from level `scales_per_octave`
 //!    of octave `o`, decimated by 2;
-//! 3. candidates: strict 3×3×3 extrema (maxima or minima) of the DoG with
-//!    `|D| > contrast_threshold / 2`;
+//! 3. candidates: strict 3×3×3 extrema (maxima and minima, or maxima only with
+//!    [`Polarity::Maxima`]) of the DoG with `|D| > pre_threshold · contrast_threshold`;
 //! 4. refinement: quadratic (Taylor) fit of `D` in `(x, y, scale)`, moving to the neighbouring
 //!    pixel while a spatial offset exceeds 0.5 (at most 5 fits; the layer is kept, as in
 //!    VLFeat), rejection of fits with an offset of 1.5 samples or more, then rejection of low
@@ -20,6 +20,11 @@
 //! 5. final position: per axis, the vertex of a Gaussian (log-parabola) through the three DoG
 //!    samples where they share a sign, else the quadratic offset. On rendered Gaussian pores of
 //!    σ 1–2 px this localises to about 0.1 px (the quadratic alone: up to ~0.4 px).
+//!
+//! With `upsample` the stack is built on the image upsampled ×2 and positions and scales are
+//! halved at the end; `border_scale` adds a scale-proportional border. PSIFT's own detector
+//! (3 octaves × 8 levels, maxima only, an adaptive threshold searched for a keypoint count) is
+//! these options plus a threshold search: [`psift`](super::psift).
 //!
 //! The result is deterministic: the blur and the candidate search run in parallel over rows, but
 //! each row's output has a fixed place, and the final list is sorted by a total order.
@@ -70,6 +75,51 @@ pub struct DogOptions {
     /// `border <= x - 0.5 <= width - 1 - border`, same for y). The DoG near the border is
     /// shaped by edge replication, not by the skin.
     pub border: u32,
+    /// Which extrema are keypoints: both (default) or DoG maxima only (dark blobs: PSIFT).
+    #[serde(skip_serializing_if = "Polarity::is_both")]
+    pub polarity: Polarity,
+    /// Candidates need a sample `|D| > pre_threshold · contrast_threshold` before refinement
+    /// (default 0.5; VLFeat and PSIFT: 0.8). In (0, 1].
+    #[serde(skip_serializing_if = "is_default_pre_threshold")]
+    pub pre_threshold: f32,
+    /// Additionally reject keypoints closer than `border_scale · scale` pixels to the border
+    /// (default 0 = off; PSIFT: 12, the half-width magnif·σ·NBP/2 of its descriptor support
+    /// with magnif 3 and NBP 8).
+    #[serde(skip_serializing_if = "is_zero")]
+    pub border_scale: f32,
+    /// Detect on the image upsampled ×2 (bilinear, pixel centres aligned: upsampled pixel `j`
+    /// is centred at input coordinate `(j + 0.5) / 2`), then halve positions and scales, as
+    /// PSIFT does; `sigma0` is then in upsampled pixels and the upsampled image is taken to
+    /// carry the 0.5 px input blur, as VLFeat is told.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub upsample: bool,
+}
+
+/// Which DoG extrema [`detect_dog`] keeps.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Polarity {
+    /// Maxima and minima (dark and bright blobs).
+    #[default]
+    Both,
+    /// Maxima only: with `D = L(kσ) − L(σ)`, dark blobs (pores) on lighter skin.
+    Maxima,
+}
+
+impl Polarity {
+    fn is_both(&self) -> bool {
+        *self == Polarity::Both
+    }
+}
+
+const DEFAULT_PRE_THRESHOLD: f32 = 0.5;
+
+fn is_default_pre_threshold(v: &f32) -> bool {
+    *v == DEFAULT_PRE_THRESHOLD
+}
+
+fn is_zero(v: &f32) -> bool {
+    *v == 0.0
 }
 
 impl Default for DogOptions {
@@ -82,6 +132,10 @@ impl Default for DogOptions {
             edge_threshold: 10.0,
             max_keypoints: None,
             border: 4,
+            polarity: Polarity::Both,
+            pre_threshold: DEFAULT_PRE_THRESHOLD,
+            border_scale: 0.0,
+            upsample: false,
         }
     }
 }
@@ -124,6 +178,20 @@ impl DogOptions {
                 "must be finite and >= 1",
             ));
         }
+        if !(self.pre_threshold > 0.0 && self.pre_threshold <= 1.0) {
+            return Err(Error::input(
+                "DogOptions.pre_threshold",
+                self.pre_threshold,
+                "must be in (0, 1]",
+            ));
+        }
+        if !(self.border_scale.is_finite() && (0.0..=1e3).contains(&self.border_scale)) {
+            return Err(Error::input(
+                "DogOptions.border_scale",
+                self.border_scale,
+                "must be finite and in [0, 1000]",
+            ));
+        }
         Ok(())
     }
 }
@@ -150,10 +218,55 @@ pub struct Keypoint {
 /// (`data.len() != width * height`) and options rejected by [`DogOptions::validate`].
 /// Non-finite pixel values produce no keypoints near them.
 pub fn detect_dog(img: &GrayImage, opts: &DogOptions) -> Vec<Keypoint> {
-    if opts.validate().is_err() || !img.is_consistent() || img.width < 3 || img.height < 3 {
+    if opts.max_keypoints == Some(0) {
         return Vec::new();
     }
-    if opts.max_keypoints == Some(0) {
+    let found = detect_candidates(img, opts)
+        .into_iter()
+        .map(|c| c.keypoint)
+        .collect();
+    sort_and_truncate(found, opts.max_keypoints)
+}
+
+/// A refined keypoint with the two values the contrast tests look at, so that the keypoints of
+/// any higher threshold can be selected without detecting again ([`Candidate::passes`]).
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Candidate {
+    pub keypoint: Keypoint,
+    /// `|D|` at the starting sample (the pre-threshold test).
+    pub sample: f32,
+    /// `|D(x̂)|` of the refined extremum (the contrast test).
+    pub contrast: f64,
+}
+
+impl Candidate {
+    /// Whether [`detect_dog`] with `contrast_threshold = threshold` (and the same other options)
+    /// finds this keypoint: exactly its two contrast tests.
+    pub fn passes(&self, threshold: f32, pre_threshold: f32) -> bool {
+        self.sample > pre_threshold * threshold && self.contrast >= threshold as f64
+    }
+}
+
+/// [`detect_dog`]'s output order: response descending, then `y`, `x`, `scale`; duplicates
+/// removed; at most `max` kept.
+pub(crate) fn sort_and_truncate(mut found: Vec<Keypoint>, max: Option<usize>) -> Vec<Keypoint> {
+    found.sort_by(|a, b| {
+        b.response
+            .total_cmp(&a.response)
+            .then(a.y.total_cmp(&b.y))
+            .then(a.x.total_cmp(&b.x))
+            .then(a.scale.total_cmp(&b.scale))
+    });
+    found.dedup();
+    if let Some(n) = max {
+        found.truncate(n);
+    }
+    found
+}
+
+/// Every keypoint that passes `opts` (`max_keypoints` ignored), unordered.
+pub(crate) fn detect_candidates(img: &GrayImage, opts: &DogOptions) -> Vec<Candidate> {
+    if opts.validate().is_err() || !img.is_consistent() || img.width < 3 || img.height < 3 {
         return Vec::new();
     }
     let s = opts.scales_per_octave;
@@ -164,9 +277,12 @@ pub fn detect_dog(img: &GrayImage, opts: &DogOptions) -> Vec<Keypoint> {
         .map(|j| opts.sigma0 * k.powi(j as i32 - 1))
         .collect();
 
-    let mut w = img.width as usize;
-    let mut h = img.height as usize;
+    let (mut w, mut h) = (img.width as usize, img.height as usize);
     let mut base: Vec<f32> = img.data.iter().map(|v| v / 255.0).collect();
+    if opts.upsample {
+        base = upsample2(&base, w, h);
+        (w, h) = (2 * w, 2 * h);
+    }
     if sigmas[0] > INPUT_BLUR {
         base = blur(
             &base,
@@ -204,6 +320,7 @@ pub fn detect_dog(img: &GrayImage, opts: &DogOptions) -> Vec<Keypoint> {
             w,
             h,
             octave,
+            halve: opts.upsample,
         };
         found.extend(stack.keypoints(opts, img));
         if octave + 1 == opts.octaves {
@@ -216,18 +333,6 @@ pub fn detect_dog(img: &GrayImage, opts: &DogOptions) -> Vec<Keypoint> {
         w = nw;
         h = nh;
     }
-
-    found.sort_by(|a, b| {
-        b.response
-            .total_cmp(&a.response)
-            .then(a.y.total_cmp(&b.y))
-            .then(a.x.total_cmp(&b.x))
-            .then(a.scale.total_cmp(&b.scale))
-    });
-    found.dedup();
-    if let Some(n) = opts.max_keypoints {
-        found.truncate(n);
-    }
     found
 }
 
@@ -237,6 +342,8 @@ struct DogStack<'a> {
     w: usize,
     h: usize,
     octave: usize,
+    /// The stack was built on the input upsampled ×2: positions and scales are halved.
+    halve: bool,
 }
 
 impl DogStack<'_> {
@@ -246,9 +353,10 @@ impl DogStack<'_> {
     }
 
     /// Candidates of detection layers 1..=s, refined and filtered, in row order per layer.
-    fn keypoints(&self, opts: &DogOptions, img: &GrayImage) -> Vec<Keypoint> {
+    fn keypoints(&self, opts: &DogOptions, img: &GrayImage) -> Vec<Candidate> {
         let s = self.dogs.len() - 2;
-        let pre = 0.5 * opts.contrast_threshold;
+        let pre = opts.pre_threshold * opts.contrast_threshold;
+        let maxima_only = opts.polarity == Polarity::Maxima;
         let rows: Vec<(usize, usize)> = (1..=s)
             .flat_map(|layer| (1..self.h - 1).map(move |r| (layer, r)))
             .collect();
@@ -257,9 +365,16 @@ impl DogStack<'_> {
                 let mut out = Vec::new();
                 for c in 1..self.w - 1 {
                     let v = self.at(layer, r, c);
-                    if v.abs() > pre && self.is_extremum(layer, r, c, v) {
-                        if let Some(kp) = self.refine(layer, r, c, opts, img) {
-                            out.push(kp);
+                    if v.abs() > pre
+                        && !(maxima_only && v <= 0.0)
+                        && self.is_extremum(layer, r, c, v)
+                    {
+                        if let Some((keypoint, contrast)) = self.refine(layer, r, c, opts, img) {
+                            out.push(Candidate {
+                                keypoint,
+                                sample: v.abs(),
+                                contrast,
+                            });
                         }
                     }
                 }
@@ -323,7 +438,7 @@ impl DogStack<'_> {
         c: usize,
         opts: &DogOptions,
         img: &GrayImage,
-    ) -> Option<Keypoint> {
+    ) -> Option<(Keypoint, f64)> {
         let s = self.dogs.len() - 2;
         let (mut r, mut c) = (r, c);
         let l = layer;
@@ -397,24 +512,31 @@ impl DogStack<'_> {
         let ox = gaussian_peak(d(r, c - 1), d(r, c), d(r, c + 1)).unwrap_or(offset[0]);
         let oy = gaussian_peak(d(r - 1, c), d(r, c), d(r + 1, c)).unwrap_or(offset[1]);
 
-        // Octave pixel (c, r) is input array pixel (c·2^o, r·2^o) (decimation keeps even pixels).
+        // Octave pixel (c, r) is detection-image array pixel (c·2^o, r·2^o) (decimation keeps
+        // even pixels); detection-image pixel j of a ×2 upsampled input is centred at input
+        // coordinate (j + 0.5) / 2.
         let f = (1u64 << self.octave) as f64;
-        let col = (c as f64 + ox) * f;
-        let row = (r as f64 + oy) * f;
-        let b = opts.border as f64;
+        let level = l as f64 + offset[2] - 1.0;
+        let mut scale = opts.sigma0 as f64 * f * 2f64.powf(level / s as f64);
+        let mut x = (c as f64 + ox) * f + 0.5;
+        let mut y = (r as f64 + oy) * f + 0.5;
+        if self.halve {
+            (x, y, scale) = (x / 2.0, y / 2.0, scale / 2.0);
+        }
+        let b = (opts.border as f64).max(opts.border_scale as f64 * scale);
+        let (col, row) = (x - 0.5, y - 0.5);
         let max_c = img.width as f64 - 1.0 - b;
         let max_r = img.height as f64 - 1.0 - b;
         if !(col >= b && col <= max_c && row >= b && row <= max_r) {
             return None;
         }
-        let level = l as f64 + offset[2] - 1.0;
-        let scale = opts.sigma0 as f64 * f * 2f64.powf(level / s as f64);
-        Some(Keypoint {
-            x: (col + 0.5) as f32,
-            y: (row + 0.5) as f32,
+        let keypoint = Keypoint {
+            x: x as f32,
+            y: y as f32,
             scale: scale as f32,
             response: contrast.abs() as f32,
-        })
+        };
+        Some((keypoint, contrast.abs()))
     }
 }
 
@@ -488,6 +610,34 @@ fn blur(src: &[f32], w: usize, h: usize, sigma: f32) -> Vec<f32> {
             for (d, s) in dst.iter_mut().zip(line) {
                 *d += kv * s;
             }
+        }
+    });
+    out
+}
+
+/// Bilinear ×2 upsampling with pixel centres aligned: output pixel `j` samples input array
+/// coordinate `(j + 0.5) / 2 − 0.5`, clamped to the image (edge replication).
+fn upsample2(src: &[f32], w: usize, h: usize) -> Vec<f32> {
+    // (input row/column below, the one after it, weight of the second); left of the first
+    // pixel centre the edge is replicated.
+    let taps = |j: usize, n: usize| -> (usize, usize, f32) {
+        let u = (j as f32 + 0.5) / 2.0 - 0.5;
+        if u <= 0.0 {
+            return (0, 0, 0.0);
+        }
+        let i0 = (u.floor() as usize).min(n - 1);
+        let i1 = (i0 + 1).min(n - 1);
+        (i0, i1, u - i0 as f32)
+    };
+    let cols: Vec<(usize, usize, f32)> = (0..2 * w).map(|j| taps(j, w)).collect();
+    let mut out = vec![0f32; 4 * w * h];
+    out.par_chunks_mut(2 * w).enumerate().for_each(|(r, dst)| {
+        let (r0, r1, fy) = taps(r, h);
+        let (a, b) = (&src[r0 * w..r0 * w + w], &src[r1 * w..r1 * w + w]);
+        for (d, &(c0, c1, fx)) in dst.iter_mut().zip(&cols) {
+            let top = a[c0] + fx * (a[c1] - a[c0]);
+            let bottom = b[c0] + fx * (b[c1] - b[c0]);
+            *d = top + fy * (bottom - top);
         }
     });
     out

@@ -6,6 +6,7 @@ pub mod detect;
 pub mod extract;
 pub mod image;
 pub mod pipeline;
+pub mod psift;
 pub mod subjects;
 pub mod timing;
 pub mod version;

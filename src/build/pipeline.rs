@@ -414,7 +414,9 @@ impl<'a> Views<'a> {
         if vis.is_none() {
             if let Some(dir) = &layout.depth_maps {
                 for im in rec.images.values() {
-                    let path = dir.join(format!("{}.geometric.bin", im.name));
+                    let Some(path) = image_file(dir, &format!("{}.geometric.bin", im.name)) else {
+                        continue; // load_image fails the subject on such a name
+                    };
                     if path.is_file() {
                         depth.insert(
                             im.image_id,
@@ -508,7 +510,13 @@ impl<'a> Views<'a> {
         else {
             return fail(format!("image {image_id} is not in the model"));
         };
-        let path = self.layout.images.join(&im.name);
+        let Some(path) = image_file(&self.layout.images, &im.name) else {
+            return fail(format!(
+                "image {image_id} is named {:?}: an image name must be a relative path inside \
+                 the image directory (no root, no `..`)",
+                im.name
+            ));
+        };
         if !path.is_file() {
             return fail(format!("image file {} is missing", path.display()));
         }
@@ -526,6 +534,22 @@ impl<'a> Views<'a> {
         }
         Ok(img)
     }
+}
+
+/// `dir/name` for an image name read from the sparse model, or `None` when the name could leave
+/// `dir`: it must be a non-empty relative path of plain components (COLMAP names images by
+/// their path under the image directory, e.g. `cam_00.png` or `left/0001.jpg`).
+pub(crate) fn image_file(dir: &Path, name: &str) -> Option<PathBuf> {
+    use std::path::Component;
+    let relative = Path::new(name);
+    let plain = relative
+        .components()
+        .all(|c| matches!(c, Component::Normal(_) | Component::CurDir));
+    (plain
+        && relative
+            .components()
+            .any(|c| matches!(c, Component::Normal(_))))
+    .then(|| dir.join(relative))
 }
 
 /// Turns `.vis` image indices (positions in the model's image record order) into sorted image

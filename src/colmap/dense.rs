@@ -52,6 +52,39 @@ fn read(path: &Path) -> Result<Vec<u8>> {
     std::fs::read(path).map_err(|e| Error::io(path, e))
 }
 
+/// The vertex count of a PLY file (the ETH benchmark's "dense points": the `element vertex N`
+/// of `fused.ply`'s header), without decoding the body. The header must parse and, for binary
+/// files, the body must be long enough for the declared records (at their minimum size), so a
+/// truncated cloud is refused rather than counted.
+pub fn ply_vertex_count(path: &Path) -> Result<u64> {
+    let bytes = read(path)?;
+    let header = parse_header(path, &bytes)?;
+    let Some(vertex) = header.elements.iter().find(|e| e.name == "vertex") else {
+        return Err(Error::parse(path, "header", "no vertex element"));
+    };
+    if header.format != Format::Ascii {
+        let need = header.elements.iter().try_fold(0u64, |sum, e| {
+            e.count
+                .checked_mul(e.min_binary_size() as u64)
+                .and_then(|b| sum.checked_add(b))
+        });
+        let have = (bytes.len() - header.body_start.min(bytes.len())) as u64;
+        if need.is_none_or(|need| need > have) {
+            return Err(Error::parse(
+                path,
+                "body",
+                format_args!(
+                    "file truncated: {} vertices (and the other elements) need at least {} \
+                     bytes, the body has {have}",
+                    vertex.count,
+                    need.map_or("more than 2^64".to_string(), |n| n.to_string())
+                ),
+            ));
+        }
+    }
+    Ok(vertex.count)
+}
+
 /// Reads `fused.ply` (or any PLY with a `vertex` element holding `x y z`).
 pub fn read_fused_ply(path: impl AsRef<Path>) -> Result<Vec<FusedPoint>> {
     let path = path.as_ref();

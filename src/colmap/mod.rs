@@ -1,9 +1,13 @@
-//! COLMAP input (no COLMAP binary needed): sparse models (binary and text), camera models,
-//! and the dense workspace (`fused.ply`, `fused.ply.vis`, depth maps). Formats as summarized in
+//! COLMAP input (no COLMAP binary needed): sparse models (binary and text), camera models
+//! (ids 0–17), the dense workspace (`fused.ply`, `fused.ply.vis`, depth maps), the database's
+//! verification statistics and the ETH reconstruction metrics. Formats as summarized in
 //! `shared/reference/colmap-formats.md` and checked against pycolmap in CI.
 
 mod bytes;
+pub mod database;
+pub mod database_write;
 pub mod dense;
+pub mod metrics;
 pub mod models;
 mod read;
 pub mod read_binary;
@@ -11,9 +15,13 @@ pub mod read_text;
 pub mod rigs;
 pub mod write;
 
+pub use database::{read_database_stats, DatabaseStats};
 pub use dense::{
-    parse_depth_map, parse_fused_ply, parse_fused_vis, read_depth_map, read_fused_ply,
-    read_fused_vis, DepthMap, FusedPoint,
+    parse_depth_map, parse_fused_ply, parse_fused_vis, ply_vertex_count, read_depth_map,
+    read_fused_ply, read_fused_vis, DepthMap, FusedPoint,
+};
+pub use metrics::{
+    model_dirs, recon_metrics, sparse_metrics, MetricsInputs, ReconMetrics, SparseMetrics,
 };
 pub use read::{read_model, ModelBytes};
 pub use read_binary::{read_binary, read_binary_from_bytes};
@@ -51,11 +59,23 @@ pub enum CameraModel {
     ThinPrismFisheye,
     /// 11: fx, fy, cx, cy, k0..k5, p0, p1, s0..s3 (16 parameters).
     RadTanThinPrismFisheye,
+    /// 12 (COLMAP 4.x): f, cx, cy, k — the one-parameter division model.
+    SimpleDivision,
+    /// 13 (COLMAP 4.x): fx, fy, cx, cy, k.
+    Division,
+    /// 14 (COLMAP 4.x): f, cx, cy — equidistant fisheye without distortion.
+    SimpleFisheye,
+    /// 15 (COLMAP 4.x): fx, fy, cx, cy — equidistant fisheye without distortion.
+    Fisheye,
+    /// 16 (COLMAP 4.x): fx, fy, cx, cy, alpha, beta — the enhanced unified camera model.
+    Eucm,
+    /// 17 (COLMAP 4.x): w, h — a full-sphere equirectangular image (no focal length).
+    Equirectangular,
 }
 
 impl CameraModel {
     /// Every supported model, in id order.
-    pub const ALL: [CameraModel; 12] = [
+    pub const ALL: [CameraModel; 18] = [
         CameraModel::SimplePinhole,
         CameraModel::Pinhole,
         CameraModel::SimpleRadial,
@@ -68,6 +88,12 @@ impl CameraModel {
         CameraModel::RadialFisheye,
         CameraModel::ThinPrismFisheye,
         CameraModel::RadTanThinPrismFisheye,
+        CameraModel::SimpleDivision,
+        CameraModel::Division,
+        CameraModel::SimpleFisheye,
+        CameraModel::Fisheye,
+        CameraModel::Eucm,
+        CameraModel::Equirectangular,
     ];
 
     /// COLMAP's model id.
@@ -97,6 +123,12 @@ impl CameraModel {
             CameraModel::RadialFisheye => "RADIAL_FISHEYE",
             CameraModel::ThinPrismFisheye => "THIN_PRISM_FISHEYE",
             CameraModel::RadTanThinPrismFisheye => "RAD_TAN_THIN_PRISM_FISHEYE",
+            CameraModel::SimpleDivision => "SIMPLE_DIVISION",
+            CameraModel::Division => "DIVISION",
+            CameraModel::SimpleFisheye => "SIMPLE_FISHEYE",
+            CameraModel::Fisheye => "FISHEYE",
+            CameraModel::Eucm => "EUCM",
+            CameraModel::Equirectangular => "EQUIRECTANGULAR",
         }
     }
 
@@ -107,15 +139,16 @@ impl CameraModel {
 
     /// Number of parameters.
     pub fn num_params(self) -> usize {
+        use CameraModel::*;
         match self {
-            CameraModel::SimplePinhole => 3,
-            CameraModel::Pinhole | CameraModel::SimpleRadial | CameraModel::SimpleRadialFisheye => {
-                4
-            }
-            CameraModel::Radial | CameraModel::Fov | CameraModel::RadialFisheye => 5,
-            CameraModel::OpenCv | CameraModel::OpenCvFisheye => 8,
-            CameraModel::FullOpenCv | CameraModel::ThinPrismFisheye => 12,
-            CameraModel::RadTanThinPrismFisheye => 16,
+            Equirectangular => 2,
+            SimplePinhole | SimpleFisheye => 3,
+            Pinhole | SimpleRadial | SimpleRadialFisheye | SimpleDivision | Fisheye => 4,
+            Radial | Fov | RadialFisheye | Division => 5,
+            Eucm => 6,
+            OpenCv | OpenCvFisheye => 8,
+            FullOpenCv | ThinPrismFisheye => 12,
+            RadTanThinPrismFisheye => 16,
         }
     }
 }

@@ -3,6 +3,11 @@
 //! `CamFromImg`) by COLMAP's trust-region Newton iteration for the distorted models.
 //!
 //! Pixel convention as COLMAP: the centre of the top-left pixel is (0.5, 0.5).
+//!
+//! One rule is porepatch's own: a point at or behind the camera (`w < ε`) never projects, for
+//! every model but EQUIRECTANGULAR (which sees the whole sphere). COLMAP applies it to every
+//! perspective model except the two division models, whose closed form would otherwise map
+//! some points behind the camera to pixels; in front of the camera the results are COLMAP's.
 
 use super::{Camera, CameraModel};
 
@@ -54,6 +59,8 @@ fn distortion(model: CameraModel, extra: &[f64], u: f64, v: f64) -> Option<(f64,
                 v * radial + 2.0 * p2 * uv + p1 * (r2 + 2.0 * v2) - v,
             )
         }
+        // Equidistant fisheye without distortion (COLMAP 4.x).
+        (SimpleFisheye | Fisheye, &[]) => (0.0, 0.0),
         (SimpleRadialFisheye, &[k]) => {
             let radial = k * (u * u + v * v);
             (u * radial, v * radial)
@@ -213,7 +220,9 @@ fn intrinsics(model: CameraModel, p: &[f64]) -> Option<Intrinsics<'_>> {
         return None;
     }
     match model {
-        SimplePinhole | SimpleRadial | Radial | SimpleRadialFisheye | RadialFisheye => {
+        Equirectangular => None,
+        SimplePinhole | SimpleRadial | Radial | SimpleRadialFisheye | RadialFisheye
+        | SimpleDivision | SimpleFisheye => {
             let (&[f, cx, cy], extra) = split3(p)?;
             Some(((f, f, cx, cy), extra))
         }
@@ -238,23 +247,109 @@ fn is_fisheye(model: CameraModel) -> bool {
             | RadialFisheye
             | ThinPrismFisheye
             | RadTanThinPrismFisheye
+            | SimpleFisheye
+            | Fisheye
     )
+}
+
+/// COLMAP's division-model projection of `(u, v, w)`: the scale `r` solving
+/// `k·ρ²·r² − w·r + 1 = 0` (ρ = |(u, v)|) on the branch that is 1/w when k = 0, i.e.
+/// `r = 2 / (w + √(w² − 4ρ²k))`; `None` when the discriminant is negative.
+fn division_scale(k: f64, u: f64, v: f64, w: f64) -> Option<f64> {
+    let rho2 = u * u + v * v;
+    let disc_sq = w * w - 4.0 * rho2 * k;
+    (disc_sq >= 0.0).then(|| 2.0 / (w + disc_sq.sqrt()))
+}
+
+/// COLMAP's EUCM projection denominator `α·√(β(u² + v²) + w²) + (1 − α)·w`; `None` when it is
+/// below machine epsilon.
+fn eucm_denominator(alpha: f64, beta: f64, u: f64, v: f64, w: f64) -> Option<f64> {
+    let rho2 = beta * (u * u + v * v) + w * w;
+    if rho2 < 0.0 {
+        return None;
+    }
+    let den = alpha * rho2.sqrt() + (1.0 - alpha) * w;
+    (den >= EPS).then_some(den)
+}
+
+/// COLMAP's EUCM lifting of the normalized image point `(a, b)` to `(u, v, 1)`.
+fn eucm_unproject(alpha: f64, beta: f64, a: f64, b: f64) -> Option<(f64, f64)> {
+    let r2 = a * a + b * b;
+    let gamma = 1.0 - alpha;
+    let radicand = 1.0 - (alpha - gamma) * beta * r2;
+    if radicand < 0.0 {
+        return None;
+    }
+    let helper_den = alpha * radicand.sqrt() + gamma;
+    if helper_den < EPS {
+        return None;
+    }
+    let helper = (1.0 - alpha * alpha * beta * r2) / helper_den;
+    (helper >= EPS).then(|| (a / helper, b / helper))
+}
+
+/// COLMAP's equirectangular projection: azimuth from +z towards +x over the image width,
+/// elevation (up = −y) over the height. `None` only for the zero direction.
+fn equirectangular_project(p: &[f64], [u, v, w]: [f64; 3]) -> Option<[f64; 2]> {
+    let &[width, height] = p else { return None };
+    let horizontal = (u * u + w * w).sqrt();
+    let extent = horizontal + v.abs();
+    if extent.is_nan() || extent < EPS {
+        return None;
+    }
+    let theta = u.atan2(w);
+    let phi = (-v).atan2(horizontal);
+    Some([
+        (theta / (2.0 * std::f64::consts::PI) + 0.5) * width,
+        (0.5 - phi / std::f64::consts::PI) * height,
+    ])
+}
+
+/// COLMAP's equirectangular lifting to `(u, v, 1)`: only rays into the forward hemisphere
+/// (z > ε) have a point on the normalized plane.
+fn equirectangular_unproject(p: &[f64], [x, y]: [f64; 2]) -> Option<[f64; 3]> {
+    use std::f64::consts::PI;
+    let &[width, height] = p else { return None };
+    let theta = 2.0 * PI * (x / width - 0.5);
+    let phi = PI * (0.5 - y / height);
+    let (rx, ry, rz) = (phi.cos() * theta.sin(), -phi.sin(), phi.cos() * theta.cos());
+    (rz > EPS).then(|| [rx / rz, ry / rz, 1.0])
 }
 
 impl Camera {
     /// Projects a point in camera coordinates to pixels with COLMAP's `ImgFromCam` for this
     /// camera's model. `None` when the depth is below machine epsilon (behind or at the
-    /// camera), the parameters do not fit the model, or the result is not finite.
+    /// camera; not for EQUIRECTANGULAR, which projects every direction), the parameters do
+    /// not fit the model, the model's own rule rejects the point (a negative division
+    /// discriminant, an EUCM denominator below ε), or the result is not finite.
     pub fn project(&self, point_cam: [f64; 3]) -> Option<[f64; 2]> {
         use CameraModel::*;
         let [u, v, w] = point_cam;
-        // COLMAP rejects `w < epsilon`; NaN is rejected too.
+        if self.model == Equirectangular {
+            if self.params.len() != self.model.num_params() {
+                return None;
+            }
+            let xy = equirectangular_project(&self.params, point_cam)?;
+            return (xy[0].is_finite() && xy[1].is_finite()).then_some(xy);
+        }
+        // COLMAP rejects `w < epsilon` (porepatch for the division models too); NaN is
+        // rejected as well.
         if w.is_nan() || w < EPS {
             return None;
         }
         let ((fx, fy, cx, cy), extra) = intrinsics(self.model, &self.params)?;
         let xy = match self.model {
             SimplePinhole | Pinhole => [fx * u / w + cx, fy * v / w + cy],
+            SimpleDivision | Division => {
+                let &[k] = extra else { return None };
+                let r = division_scale(k, u, v, w)?;
+                [fx * r * u + cx, fy * r * v + cy]
+            }
+            Eucm => {
+                let &[alpha, beta] = extra else { return None };
+                let den = eucm_denominator(alpha, beta, u, v, w)?;
+                [fx * u / den + cx, fy * v / den + cy]
+            }
             Fov => {
                 let &[omega] = extra else { return None };
                 let (x, y) = fov_distort(omega, u / w, v / w);
@@ -279,10 +374,26 @@ impl Camera {
     /// fit the model or the iterative undistortion does not converge.
     pub fn unproject(&self, xy: [f64; 2]) -> Option<[f64; 3]> {
         use CameraModel::*;
+        if self.model == Equirectangular {
+            if self.params.len() != self.model.num_params() {
+                return None;
+            }
+            let p = equirectangular_unproject(&self.params, xy)?;
+            return (p[0].is_finite() && p[1].is_finite()).then_some(p);
+        }
         let ((fx, fy, cx, cy), extra) = intrinsics(self.model, &self.params)?;
         let (a, b) = ((xy[0] - cx) / fx, (xy[1] - cy) / fy);
         let (u, v) = match self.model {
             SimplePinhole | Pinhole => (a, b),
+            SimpleDivision | Division => {
+                let &[k] = extra else { return None };
+                let denom = 1.0 + k * (a * a + b * b);
+                (a / denom, b / denom)
+            }
+            Eucm => {
+                let &[alpha, beta] = extra else { return None };
+                eucm_unproject(alpha, beta, a, b)?
+            }
             Fov => {
                 let &[omega] = extra else { return None };
                 fov_undistort(omega, a, b)

@@ -80,9 +80,9 @@ fn cameras(r: &mut Reader<'_>) -> Result<BTreeMap<u32, Camera>> {
             r.err(
                 &rec,
                 format_args!(
-                    "unsupported camera model {model_id} (known: 0-11, SIMPLE_PINHOLE to \
-                     RAD_TAN_THIN_PRISM_FISHEYE); its parameter count is unknown, so the file \
-                     cannot be read"
+                    "unsupported camera model {model_id} (known: 0-17, SIMPLE_PINHOLE to \
+                     EQUIRECTANGULAR); its parameter count is unknown, so the file cannot be \
+                     read"
                 ),
             )
         })?;

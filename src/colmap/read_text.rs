@@ -173,28 +173,12 @@ impl<'a> Line<'a> {
     }
 }
 
-/// The camera model for a text name; 4.x models this reader cannot project are refused by name.
+/// The camera model for a text name (COLMAP's names, ids 0–17).
 fn model_from_name(line: &Line<'_>, name: &str) -> Result<CameraModel> {
-    const NEWER: [&str; 6] = [
-        "SIMPLE_DIVISION",
-        "DIVISION",
-        "SIMPLE_FISHEYE",
-        "FISHEYE",
-        "EUCM",
-        "EQUIRECTANGULAR",
-    ];
-    if let Some(m) = CameraModel::from_name(name) {
-        return Ok(m);
-    }
-    Err(match NEWER.iter().position(|n| *n == name) {
-        Some(i) => line.err(format_args!(
-            "unsupported camera model {} ({name}); supported: 0-11, SIMPLE_PINHOLE to \
-             RAD_TAN_THIN_PRISM_FISHEYE",
-            i + 12
-        )),
-        None => line.err(format_args!(
+    CameraModel::from_name(name).ok_or_else(|| {
+        line.err(format_args!(
             "unsupported camera model {name:?} (not a COLMAP model name this reader knows)"
-        )),
+        ))
     })
 }
 

@@ -8,7 +8,8 @@
 //! | `raw` | [`RawDescriptor`] | 1024 | the patch at 32×32 (exact 2×2 mean), zero-mean, unit L2 norm |
 //! | `sift` | [`SiftDescriptor`] | 128 | Lowe's SIFT for a keypoint at the patch centre whose 4×4 cells cover the patch |
 //! | `rootsift` | [`SiftDescriptor`] | 128 | `sift`, L1-normalized, element-wise square root (Arandjelović & Zisserman 2012) |
-//! | `psift` | [`PsiftDescriptor`] | 512 | a PSIFT-style (Li et al., pore-scale SIFT) 8×8×8 histogram over the whole patch |
+//! | `psift` | [`PsiftDescriptor`] | 512 | PSIFT (Li et al., pore-scale SIFT) with the paper's parameters: 8×8×8 bins over the whole patch, magnification 6 |
+//! | `psift-m3` | [`PsiftDescriptor`] | 512 | `psift` with SIFT's magnification 3 and clip 0.1 (this crate's `psift` before) |
 //!
 //! Behind the `tch` feature, a path ending in `.pt` opens a TorchScript model
 //! (`torchscript::TorchScriptDescriptor`). [`open`] turns a spec string into a descriptor;
@@ -19,8 +20,9 @@
 //! The SIFT family does no dominant-orientation rotation (patches are extracted upright and
 //! aligned across views) and pre-smooths to the keypoint scale implied by its cell size, as
 //! Lowe's scale space does. On the 2-subject demo version of `tests/describe_descriptors.rs`
-//! (2000 + 2000 pairs) FPR95 is: raw 31.7 %, sift 26.4 %, rootsift 18.9 %, psift 27.8 %
-//! (sift with a light σ = 1 px smoothing instead: 58 %).
+//! (2000 + 2000 pairs) FPR95 is: raw 31.7 %, sift 26.4 %, rootsift 18.9 %, psift-m3 27.8 %,
+//! psift 60.2 % (the paper's light smoothing, σ_k = 4/3 px, leaves noise-dominated gradients on
+//! synthetic skin; sift with a light σ = 1 px smoothing instead: 58 %).
 //!
 //! ```no_run
 //! use porepatch::describe::{describe_indices, open, ModelOptions};
@@ -96,7 +98,7 @@ impl Default for ModelOptions {
     }
 }
 
-/// Opens a descriptor by spec: `"raw"`, `"sift"`, `"rootsift"`, `"psift"`, or a path ending in
+/// Opens a descriptor by spec: `"raw"`, `"sift"`, `"rootsift"`, `"psift"`, `"psift-m3"`, or a path ending in
 /// `.pt` (a TorchScript model; needs the `tch` feature, otherwise a clear
 /// [`Error::InvalidInput`] naming the file and saying to build with `--features tch`).
 pub fn open(spec: &str, options: &ModelOptions) -> Result<Box<dyn Descriptor>> {
@@ -105,6 +107,7 @@ pub fn open(spec: &str, options: &ModelOptions) -> Result<Box<dyn Descriptor>> {
         "sift" => return Ok(Box::new(SiftDescriptor::sift())),
         "rootsift" => return Ok(Box::new(SiftDescriptor::rootsift())),
         "psift" => return Ok(Box::new(PsiftDescriptor::new())),
+        "psift-m3" => return Ok(Box::new(PsiftDescriptor::m3())),
         _ => {}
     }
     if spec.to_ascii_lowercase().ends_with(".pt") {
@@ -113,7 +116,7 @@ pub fn open(spec: &str, options: &ModelOptions) -> Result<Box<dyn Descriptor>> {
     Err(Error::input(
         "descriptor",
         format!("{spec:?}"),
-        "must be raw, sift, rootsift, psift or a TorchScript model file ending in .pt",
+        "must be raw, sift, rootsift, psift, psift-m3 or a TorchScript model file ending in .pt",
     ))
 }
 

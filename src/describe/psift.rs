@@ -1,29 +1,27 @@
-//! `psift`: a PSIFT-style descriptor with enlarged spatial support.
+//! `psift` and `psift-m3`: PSIFT's 512-d descriptor with enlarged spatial support.
 
 use super::sift::{SiftConfig, SiftDescriptor};
 use super::Descriptor;
 use crate::error::Result;
 use crate::format::PATCH_BYTES;
 
-/// `psift`, 512-d: the idea of PSIFT (pore-scale SIFT; D. Li, H. Zhou, K.-M. Lam, "High-
-/// resolution face verification using pore-scale facial features", IEEE TIP 2015), the
-/// descriptor that detected and matched the keypoints PorePatch V1 was built from.
+/// `psift`, 512-d: PSIFT (pore-scale SIFT; D. Li, H. Zhou, K.-M. Lam, "High-resolution face
+/// verification using pore-scale facial features", IEEE TIP 2015) with the parameters of the
+/// PorePatch paper's own code (`func_psift.m`): VLFeat's SIFT descriptor with 8×8 spatial bins,
+/// 8 orientation bins, magnification 6 and the orientation fixed to 0 (upright).
 ///
 /// PSIFT's observation is that a single pore is not distinctive but the layout of neighbouring
-/// pores is stable across views, so it enlarges SIFT's support region and splits it into more
-/// cells: 8×8 spatial cells × 8 orientations = 512 dimensions. Here the support is the whole
-/// 64×64 patch (cells of 8×8 pixels, twice as many per side as `sift`'s 16-pixel cells), with
-/// the same Gaussian window (σ = 32 px), trilinear voting and normalize–clip–renormalize
-/// steps as [`SiftDescriptor`]; gradients at full resolution with a finer pre-smoothing
-/// (σ ≈ 2.62 px, the Gaussian scale whose 3σ cells are the 8 px cells, so pore-sized
-/// structure survives; `sift` smooths to σ_k = 5.33 px on the half-resolution octave), and a
-/// clipping threshold scaled to the dimension (0.1 = 0.2·√(128/512)). Exact parameters:
-/// [`SiftConfig::psift`].
+/// pores is stable across views, so it splits a large support into more cells. Here the 8×8
+/// grid covers the whole 64×64 patch (cells of 8 px); magnification 6 makes the keypoint scale
+/// σ_k = 8/6 px, so gradients are taken after a light pre-smoothing (σ ≈ 1.236 px, which keeps
+/// pore-sized structure), weighted by a Gaussian window of σ = 32 px and voted trilinearly,
+/// then normalized, clipped at 0.2 and renormalized, exactly as [`SiftDescriptor`] does.
+/// Exact parameters: [`SiftConfig::psift`]. `psift-m3` ([`PsiftDescriptor::m3`]) is the
+/// variant with SIFT's magnification 3 that this crate shipped as `psift` before.
 ///
-/// Honest caveat: this follows the published idea, not the original code (which is not
-/// public); detector-specific details of the paper (keypoint scale selection, the exact
-/// support radius relative to the keypoint scale) do not apply to pre-extracted patches and
-/// are not reproduced, so FPR95 values need not match the paper's 22.41 %.
+/// What does not carry over to pre-extracted patches: the paper describes each keypoint at its
+/// detected scale (support `6σ` per cell); a PorePatch patch has one fixed scale, so the grid is
+/// fitted to the patch instead.
 #[derive(Clone, Debug)]
 pub struct PsiftDescriptor(SiftDescriptor);
 
@@ -31,6 +29,11 @@ impl PsiftDescriptor {
     /// The `psift` descriptor.
     pub fn new() -> Self {
         PsiftDescriptor(SiftDescriptor::known("psift", SiftConfig::psift()))
+    }
+
+    /// The `psift-m3` descriptor ([`SiftConfig::psift_m3`]).
+    pub fn m3() -> Self {
+        PsiftDescriptor(SiftDescriptor::known("psift-m3", SiftConfig::psift_m3()))
     }
 
     /// The underlying configuration.

@@ -66,7 +66,7 @@ impl SiftConfig {
             octave: 1,
             cells: 4,
             orientations: 8,
-            smoothing_sigma: scale_space_sigma(4, 1),
+            smoothing_sigma: scale_space_sigma(4, 1, SIFT_MAGNIF),
             window_sigma: 32.0,
             clip: Some(0.2),
             root: false,
@@ -81,19 +81,31 @@ impl SiftConfig {
         }
     }
 
-    /// `psift`: 8×8 cells × 8 orientations = 512-d over the whole patch at full resolution
-    /// (octave 0: σ_k = 8/3 px < 3.2), σ_window = 32, pre-smoothing σ = √((8/3)² − 0.5²) ≈
-    /// 2.62 px (the scale whose 3σ cells are the 8 px cells: finer than `sift`'s, suited to
-    /// pores a few pixels wide), clip 0.1 = 0.2·√(128/512)
-    /// (Lowe's threshold at the same height relative to a uniform descriptor, which has
-    /// entries 1/√dim). See [`PsiftDescriptor`](super::PsiftDescriptor).
+    /// `psift`: PorePatch's own PSIFT descriptor (reference: the paper's `func_psift.m`, VLFeat
+    /// `vl_siftdescriptor` with `NumSpatialBins 8`, `NumOrientBins 8`, `Magnif 6`, orientation
+    /// fixed to 0): 8×8 cells × 8 orientations = 512-d over the whole patch at full resolution.
+    /// A cell is `Magnif · σ_k` wide, so 8 px cells mean σ_k = 8/6 = 4/3 px and a pre-smoothing
+    /// σ = √((4/3)² − 0.5²) ≈ 1.236 px; σ_window = 32 px (VLFeat: half the grid, 4 cells);
+    /// clip 0.2 (VLFeat's fixed threshold). See [`PsiftDescriptor`](super::PsiftDescriptor).
     pub fn psift() -> Self {
         SiftConfig {
             octave: 0,
             cells: 8,
-            smoothing_sigma: scale_space_sigma(8, 0),
-            clip: Some(0.1),
+            smoothing_sigma: scale_space_sigma(8, 0, PSIFT_MAGNIF),
             ..Self::sift()
+        }
+    }
+
+    /// `psift-m3`: the 512-d descriptor this crate called `psift` before the paper's parameters
+    /// were known: [`psift`](Self::psift) with SIFT's magnification 3 (σ_k = 8/3 px,
+    /// pre-smoothing √((8/3)² − 0.5²) ≈ 2.62 px) and clip 0.1 = 0.2·√(128/512) (Lowe's
+    /// threshold at the same height relative to a uniform descriptor, whose entries are
+    /// 1/√dim).
+    pub fn psift_m3() -> Self {
+        SiftConfig {
+            smoothing_sigma: scale_space_sigma(8, 0, SIFT_MAGNIF),
+            clip: Some(0.1),
+            ..Self::psift()
         }
     }
 
@@ -152,11 +164,16 @@ impl SiftConfig {
     }
 }
 
+/// Lowe's (and VLFeat's default) magnification: a cell is 3σ_k wide.
+const SIFT_MAGNIF: f32 = 3.0;
+/// PSIFT's magnification (`Magnif = 2·3.0` in the paper's `func_psift.m`).
+const PSIFT_MAGNIF: f32 = 6.0;
+
 /// Pre-smoothing (patch pixels) that brings an octave image with 0.5 octave-pixel blur to the
-/// scale σ_k whose 3σ_k-wide cells tile the 64 px patch `cells` times:
-/// √((64 / (3·cells))² − (0.5·2^octave)²).
-fn scale_space_sigma(cells: usize, octave: u32) -> f32 {
-    let sigma_k = PATCH_SIZE as f32 / (3.0 * cells as f32);
+/// scale σ_k whose `magnif`·σ_k-wide cells tile the 64 px patch `cells` times:
+/// √((64 / (magnif·cells))² − (0.5·2^octave)²).
+fn scale_space_sigma(cells: usize, octave: u32, magnif: f32) -> f32 {
+    let sigma_k = PATCH_SIZE as f32 / (magnif * cells as f32);
     let blur = 0.5 * (1u32 << octave) as f32;
     (sigma_k * sigma_k - blur * blur).sqrt()
 }

@@ -1,4 +1,4 @@
-//! Bootstrap confidence interval of FPR at recall (SPEC.md §8.4): stratified resampling of pairs
+//! Bootstrap confidence interval of FPR at recall (SPEC.md §8.5): stratified resampling of pairs
 //! with replacement, deterministic from a seed and independent of the rayon thread count.
 
 use rayon::prelude::*;

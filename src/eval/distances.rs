@@ -1,4 +1,4 @@
-//! Distance files computed elsewhere (SPEC.md §8.5): CSV with a `distance,is_match` header, or a
+//! Distance files computed elsewhere (SPEC.md §8.6): CSV with a `distance,is_match` header, or a
 //! NumPy `.npy` array of shape N×2 (float32 or float64, little-endian, C order).
 
 use std::path::Path;

@@ -7,7 +7,7 @@ use serde::Serialize;
 
 use crate::error::{Error, Result};
 
-/// Which definition of "FPR at recall" to compute (SPEC.md §8.1, §8.2).
+/// Which definition of "FPR at recall" to compute (SPEC.md §8.1–§8.3).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Compat {
@@ -19,6 +19,10 @@ pub enum Compat {
     /// (ties in input order), cut at the ⌈r·P⌉-th positive, FPR = negatives strictly before the
     /// cut / N. Ties with the threshold are split by input order.
     HardNet,
+    /// yuruntian/HyNet's `cal_fpr95` (the paper's FPR95 numbers): d* = the sorted positive
+    /// distance at 0-based index ⌈r·P⌉ — one element later than [`Compat::Exact`] — and FPR =
+    /// #{negatives with d ≤ d*} / N. Fails where HyNet's index runs past the last positive.
+    HyNet,
 }
 
 /// The order key of a distance: an `u32` that sorts like the number, with −0.0 equal to +0.0
@@ -126,6 +130,25 @@ pub fn recall_rank(recall: f64, positives: usize) -> Result<usize> {
     Ok(k.clamp(1, positives.max(1)))
 }
 
+/// HyNet's rank: the 1-based rank ⌈r·P⌉ + 1 of its threshold (`dist_pos[ceil(r·P)]`, 0-based),
+/// which must not run past the P positives (HyNet's code raises an IndexError there).
+fn hynet_rank(recall: f64, positives: usize) -> Result<usize> {
+    recall_rank(recall, positives)?;
+    let k = (recall * positives as f64).ceil() as usize + 1;
+    if k > positives {
+        return Err(Error::input(
+            "recall",
+            recall,
+            format!(
+                "with compat hynet the threshold is the positive at 0-based index ⌈r·P⌉ = {}, \
+                 past the last of the {positives} positives",
+                k - 1
+            ),
+        ));
+    }
+    Ok(k)
+}
+
 /// FPR at `recall` with its threshold distance (d* in SPEC.md §8.1; for [`Compat::HardNet`] the
 /// distance of the pair at the cut). Linear time: one selection among the positives and one pass
 /// over the negatives.
@@ -137,10 +160,13 @@ pub fn fpr_threshold_at_recall(
 ) -> Result<(f64, f32)> {
     let c = check(distances, is_match)?;
     need_both(c, "FPR at recall")?;
-    let k = recall_rank(recall, c.positives)?;
+    let k = match compat {
+        Compat::HyNet => hynet_rank(recall, c.positives)?,
+        Compat::Exact | Compat::HardNet => recall_rank(recall, c.positives)?,
+    };
     let chunks = || distances.par_chunks(CHUNK).zip(is_match.par_chunks(CHUNK));
     let (false_positives, threshold) = match compat {
-        Compat::Exact => {
+        Compat::Exact | Compat::HyNet => {
             let mut pos: Vec<u32> = chunks()
                 .map(|(d, m)| {
                     let mut keys = Vec::with_capacity(d.len());

@@ -273,8 +273,20 @@ fn ancestors(store: &Store, version: VersionId) -> Result<BTreeSet<VersionId>> {
 
 /// Every object the planned refs need, data objects sorted by id, then manifests.
 fn wanted_objects(src: &Store, plan: &[RefPlan]) -> Result<Vec<Wanted>> {
+    Ok(needed(src, plan.iter().map(|p| p.target))?
+        .into_iter()
+        .map(|(id, kind, raw_size)| Wanted { id, kind, raw_size })
+        .collect())
+}
+
+/// What a transfer of `roots` needs: their manifests and every object they list, through the
+/// parents present in `src`, with raw sizes, in id order.
+fn needed(
+    src: &Store,
+    roots: impl IntoIterator<Item = VersionId>,
+) -> Result<Vec<(ObjectId, ObjectKind, u64)>> {
     let mut marks = Marks::new();
-    src.walk_versions(plan.iter().map(|p| p.target), &mut |id, manifest| {
+    src.walk_versions(roots, &mut |id, manifest| {
         mark_version(&mut marks, id, &manifest?);
         Ok(())
     })?;
@@ -285,9 +297,17 @@ fn wanted_objects(src: &Store, plan: &[RefPlan]) -> Result<Vec<Wanted>> {
             // Manifests are small and already cached by the walk.
             None => src.get(&id, kind, None, MAX_MANIFEST_BYTES)?.len() as u64,
         };
-        out.push(Wanted { id, kind, raw_size });
+        out.push((id, kind, raw_size));
     }
     Ok(out)
+}
+
+/// The objects a push of version `id` from `store` needs at a destination that holds none of
+/// them: its manifest and everything it lists, through its parents present in `store`, with
+/// raw sizes (what [`transfer`] would send to an empty store). The diff's publishing cost is
+/// this for B less this for A.
+pub fn version_objects(store: &Store, id: VersionId) -> Result<Vec<(ObjectId, ObjectKind, u64)>> {
+    needed(store, [id])
 }
 
 /// Copies one object, retrying transient failures; the destination publishes it only if its

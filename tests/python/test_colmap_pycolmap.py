@@ -46,6 +46,13 @@ DISTORTION = {
     "RAD_TAN_THIN_PRISM_FISHEYE": [
         0.05, -0.01, 0.003, -0.001, 0.0005, -0.0001, 0.002, -0.001, 0.001, -0.0005, -0.002, 0.0003,
     ],
+    # COLMAP 4.x models (ids 12–17).
+    "SIMPLE_DIVISION": [-0.05],
+    "DIVISION": [0.03],
+    "SIMPLE_FISHEYE": [],
+    "FISHEYE": [],
+    "EUCM": [0.6, 1.1],
+    "EQUIRECTANGULAR": [],
 }
 UNDISTORTED = {"SIMPLE_PINHOLE", "PINHOLE"}
 
@@ -239,13 +246,19 @@ def test_projection_matches_observations_and_pycolmap(model_case):
         assert worst_ref < TOL_PX, f"{name}: projection is {worst_ref} px from pycolmap's"
 
 
-@pytest.mark.parametrize("model_name,model_id", [("SIMPLE_DIVISION", 12), ("EUCM", 16)])
-def test_newer_models_are_refused_by_id(tmp_path, dump_bin, model_name, model_id):
-    dirs = write_both(synthesize(model_name, seed_points=5), tmp_path)
-    for fmt, file in (("bin", "cameras.bin"), ("txt", "cameras.txt")):
-        out = run_dump(dump_bin, dirs[fmt], fmt)
-        assert out.returncode == 2, out.stdout[:200]
-        assert file in out.stderr and f"unsupported camera model {model_id}" in out.stderr, out.stderr
+def test_every_pycolmap_model_is_covered():
+    names = {m.name for m in pycolmap.CameraModelId.__members__.values() if m.value >= 0}
+    assert names == set(DISTORTION), "a camera model pycolmap knows is not tested here"
+
+
+def test_unknown_model_id_is_refused(tmp_path, dump_bin):
+    dirs = write_both(synthesize("PINHOLE", seed_points=5), tmp_path)
+    cameras = bytearray((dirs["bin"] / "cameras.bin").read_bytes())
+    cameras[12:16] = (18).to_bytes(4, "little", signed=True)  # u64 count, u32 id, i32 model
+    (dirs["bin"] / "cameras.bin").write_bytes(bytes(cameras))
+    out = run_dump(dump_bin, dirs["bin"], "bin")
+    assert out.returncode == 2, out.stdout[:200]
+    assert "cameras.bin" in out.stderr and "unsupported camera model 18" in out.stderr, out.stderr
 
 
 def test_legacy_model_without_rigs_uses_stored_poses(tmp_path, dump_bin):

@@ -100,6 +100,21 @@ def error_rate_at_95_recall(labels, distances):
     return float(FP) / float(FP + TN)
 
 
+def cal_fpr95(labels, distances):
+    """Literal port of yuruntian/HyNet `cal_fpr95` (utils.py) from its distances on: torch.sort
+    of the positives, the threshold at 0-based index ceil(0.95·P), negatives with d ≤ thr."""
+    import torch  # pinned by .ci/run
+
+    dist = torch.from_numpy(np.asarray(distances, dtype=np.float32))
+    pair_sim = torch.from_numpy(1 - np.asarray(labels))
+    dist_pos = dist[pair_sim == 0]
+    dist_neg = dist[pair_sim != 0]
+    dist_pos, _ = torch.sort(dist_pos)
+    loc_thr = int(np.ceil(dist_pos.numel() * 0.95))
+    thr = dist_pos[loc_thr]  # IndexError past the last positive, as in HyNet
+    return float(dist_neg.le(thr).sum()) / dist_neg.numel()
+
+
 # ------------------------------------------------------------------ inputs
 
 
@@ -144,6 +159,17 @@ def test_metrics_match_sklearn_and_numpy(tmp_path, kind, make, seed, n):
         assert hard["compat"] == "hardnet"
         assert hard["fpr95"] == error_rate_at_95_recall(y, d64)
         assert hard["fpr95"] <= r["fpr95"]
+        positives = int(y.sum())
+        if int(np.ceil(positives * 0.95)) < positives:
+            hy = evaluate(path, "--compat", "hynet")
+            assert hy["compat"] == "hynet"
+            assert hy["fpr95"] == cal_fpr95(y, d)
+            assert hy["fpr95"] >= r["fpr95"]
+        else:
+            with pytest.raises(IndexError):
+                cal_fpr95(y, d)
+            proc = run_cli("eval", "--distances", path, "--json", "--compat", "hynet")
+            assert proc.returncode == 2 and "past the last" in proc.stderr, proc.stderr
 
 
 def test_all_equal_distances(tmp_path):
@@ -188,7 +214,7 @@ DEGENERATE = {
 
 
 @pytest.mark.parametrize("name", sorted(DEGENERATE))
-@pytest.mark.parametrize("compat", ["exact", "hardnet"])
+@pytest.mark.parametrize("compat", ["exact", "hardnet", "hynet"])
 def test_degenerate_inputs_exit_2(tmp_path, name, compat):
     d, y, message = DEGENERATE[name]
     for path in all_formats(tmp_path, name, d, y):

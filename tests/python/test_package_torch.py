@@ -148,6 +148,10 @@ def test_metrics_equal_scikit_learn():
     pos = np.sort(d[m])
     threshold = pos[int(np.ceil(0.95 * len(pos))) - 1]
     assert ppe.fpr_at_recall(d, m) == pytest.approx(np.mean(d[~m] <= threshold), abs=1e-15)
+    hynet = pos[int(np.ceil(0.95 * len(pos)))]  # HyNet's cal_fpr95: 0-based index ceil(0.95·P)
+    assert ppe.fpr_at_recall(d, m, compat="hynet") == pytest.approx(
+        np.mean(d[~m] <= hynet), abs=1e-15
+    )
     with pytest.raises(porepatch.InputError):
         ppe.fpr_at_recall(d, m, recall=1.5)
 

@@ -20,6 +20,9 @@ pub enum CompatArg {
     Exact,
     /// DagnyT/hardnet ErrorRateAt95Recall with a stable sort (ties split by input order).
     Hardnet,
+    /// yuruntian/HyNet cal_fpr95 (the paper's FPR95): d* at 0-based index ceil(r·P) of the
+    /// sorted positives, one later than exact.
+    Hynet,
 }
 
 /// Which pairs table (`--pairs`).
@@ -39,7 +42,7 @@ pub struct EvalArgs {
     pub store: Option<PathBuf>,
     /// Ref name or full version id (default: the only ref, or `main`).
     pub reference: Option<String>,
-    /// Descriptor: raw, sift, rootsift, psift, or a TorchScript FILE.pt (needs --features tch).
+    /// Descriptor: raw, sift, rootsift, psift, psift-m3, or a TorchScript FILE.pt (needs --features tch).
     #[arg(long, required_unless_present = "distances")]
     pub descriptor: Option<String>,
     /// Pairs table to evaluate on.
@@ -130,6 +133,7 @@ pub fn table(descriptor: &str, pairs: &str, speed: Option<f64>, r: &Report) -> S
         match r.compat {
             Compat::Exact => "exact",
             Compat::HardNet => "hardnet",
+            Compat::HyNet => "hynet",
         },
         r.threshold,
         r.bootstrap,
@@ -168,6 +172,7 @@ pub fn run(args: &EvalArgs) -> porepatch::Result<ExitCode> {
         compat: match args.compat {
             CompatArg::Exact => Compat::Exact,
             CompatArg::Hardnet => Compat::HardNet,
+            CompatArg::Hynet => Compat::HyNet,
         },
         bootstrap: args.bootstrap,
         seed: args.seed,

@@ -2,6 +2,8 @@
 
 mod build_cmd;
 mod convert_cmd;
+mod diff_cmd;
+mod dmce_cmd;
 mod eval_cmd;
 mod exit;
 mod mine_cmd;
@@ -124,6 +126,30 @@ enum Command {
         after_help = "Example:\n  porepatch import ubc ubc/liberty --store ubc-store --ref liberty --name liberty"
     )]
     Import(convert_cmd::ImportArgs),
+    /// What changed between two versions: lineage, Table 2, subjects, objects and push cost,
+    /// persisted 3D points, patch centres, verification pairs.
+    #[command(
+        after_help = "Example:\n  porepatch diff demo-store demo v2 --stat\n  porepatch diff demo-store demo v2 --md > CHANGELOG.md\n  porepatch diff s3://bucket/pp v1 v2 --json --pixels"
+    )]
+    Diff(diff_cmd::DiffArgs),
+    /// Reconstruction metrics of a COLMAP workspace (ETH benchmark / the paper's Tables 4, 6):
+    /// registered images, sparse points, track length, reprojection error, dense points, inliers.
+    #[command(
+        after_help = "Example:\n  porepatch recon-metrics ws/s000\n  porepatch recon-metrics ws/s000/sparse/0 --db ws/s000/database.db --json\n  porepatch recon-metrics --subjects ws/subjects.toml --json > hynet.json"
+    )]
+    ReconMetrics(dmce_cmd::ReconMetricsArgs),
+    /// Detect, describe and match a workspace's images with any descriptor into a COLMAP
+    /// database (mutual nearest neighbours, ratio 0.8, ≥ 15 matches; the ETH recipe).
+    #[command(
+        after_help = "Example:\n  porepatch features --workspace ws/s000 --descriptor sift --db ws/s000/database.db\n  porepatch features --workspace ws/s000 --descriptor hynet.pt --db hynet.db --overwrite --json"
+    )]
+    Features(dmce_cmd::FeaturesArgs),
+    /// Pick the next version's descriptor from recon-metrics JSON (the paper's rule: dense
+    /// points, within 5 % sparse points, then reprojection error).
+    #[command(
+        after_help = "Example:\n  porepatch select hynet=hynet.json afsrnet=afsrnet.json\n  porepatch select a=a.json b=b.json --tolerance 0.05 --json"
+    )]
+    Select(dmce_cmd::SelectArgs),
     /// Print an epoch's streaming order: `position index rank worker` per sample.
     #[command(
         after_help = "Example:\n  porepatch stream-order demo-store demo --seed 7 --epoch 2 --world-size 2 --workers 3 --batch-size 64\n  porepatch stream-order demo-store demo --world-size 4 --batch-size 64 --from state.json"
@@ -300,6 +326,10 @@ fn run(cli: Cli) -> porepatch::Result<ExitCode> {
         }
         Command::Push(args) | Command::Pull(args) => transfer_cmd::run_transfer(&args)?,
         Command::StreamOrder(args) => stream_cmd::run(&args)?,
+        Command::Diff(args) => diff_cmd::run(&args)?,
+        Command::ReconMetrics(args) => dmce_cmd::run_recon_metrics(&args)?,
+        Command::Features(args) => dmce_cmd::run_features(&args)?,
+        Command::Select(args) => dmce_cmd::run_select(&args)?,
         Command::Clone(args) => transfer_cmd::run_clone(&args)?,
         Command::Build(args) => {
             let start = std::time::Instant::now();

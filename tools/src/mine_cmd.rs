@@ -19,7 +19,7 @@ pub struct MineArgs {
     pub store: PathBuf,
     /// Ref name or version id to mine.
     pub reference: String,
-    /// Descriptor that ranks candidates: raw, sift, rootsift, psift, or a TorchScript FILE.pt.
+    /// Descriptor that ranks candidates: raw, sift, rootsift, psift, psift-m3, or a TorchScript FILE.pt.
     #[arg(long, default_value = "sift")]
     pub descriptor: String,
     /// With a .pt model: input side, 32 or 64.

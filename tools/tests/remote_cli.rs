@@ -150,6 +150,20 @@ fn publish_clone_and_read_on_s3() {
         json(&cache, &["info", s(&local), "demo-hard", "--json"])["version"],
         json(&cache, &["info", &url, "demo-hard", "--json"])["version"]
     );
+    // `diff` reads the bucket as it reads the directory: the same report but for where.
+    let diff = |store: &str, extra: &[&str]| {
+        let mut args = vec!["diff", store, "demo", "demo-hard", "--json"];
+        args.extend_from_slice(extra);
+        let mut v = json(&cache, &args);
+        for side in ["a", "b"] {
+            v[side].as_object_mut().unwrap().remove("store");
+        }
+        v
+    };
+    let local_diff = diff(s(&local), &[]);
+    assert_eq!(local_diff, diff(&url, &[]));
+    assert_eq!(local_diff, diff(s(&local), &["--store-b", &url]));
+    assert_eq!(local_diff["lineage"]["relation"], "a_ancestor_of_b");
     let gc = ok(&cache, &["gc", &url, "--dry-run", "--grace", "0s"]);
     assert!(gc.contains("would remove 0"), "{gc}");
 

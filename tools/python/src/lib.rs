@@ -6,6 +6,7 @@
 //! memory map (no copy) or gathered with the GIL released.
 
 mod dataset;
+mod describe;
 mod errors;
 mod metrics;
 mod pool;
@@ -28,6 +29,7 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(metrics::roc_auc, m)?)?;
     m.add_function(wrap_pyfunction!(metrics::average_precision, m)?)?;
     m.add_function(wrap_pyfunction!(metrics::l2_distances, m)?)?;
+    m.add_function(wrap_pyfunction!(describe::describe, m)?)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }

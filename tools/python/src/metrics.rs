@@ -23,7 +23,7 @@ fn columns<'a>(
     Ok((distances.as_slice()?, is_match.as_slice()?))
 }
 
-/// FPR at `recall` (`compat` "exact" or "hardnet", SPEC.md §8.1–8.2).
+/// FPR at `recall` (`compat` "exact", "hardnet" or "hynet", SPEC.md §8.1–8.3).
 #[pyfunction]
 pub fn fpr_at_recall(
     py: Python<'_>,
@@ -35,9 +35,10 @@ pub fn fpr_at_recall(
     let compat = match compat {
         "exact" => Compat::Exact,
         "hardnet" => Compat::HardNet,
+        "hynet" => Compat::HyNet,
         _ => {
             return Err(PyValueError::new_err(format!(
-                "compat = {compat:?}: must be \"exact\" or \"hardnet\""
+                "compat = {compat:?}: must be \"exact\", \"hardnet\" or \"hynet\""
             )))
         }
     };

@@ -4,6 +4,7 @@
     from porepatch.eval import evaluate, fpr_at_recall
     report = evaluate(ds, lambda x: model(torch.from_numpy(x)).detach().numpy())
     report["fpr95"], report["auc"], report["ap"]
+    sift = describe(ds.gather(range(100)), "psift")     # (100, 512) float32, a built-in baseline
 
 Distances are L2; smaller means "more likely the same point". The results equal
 ``porepatch eval`` on the same pairs (the same distance sums, the same metric code).
@@ -17,7 +18,7 @@ import numpy as np
 
 from . import Dataset, InputError, _native
 
-__all__ = ["fpr_at_recall", "roc_auc", "average_precision", "l2_distances", "evaluate"]
+__all__ = ["fpr_at_recall", "roc_auc", "average_precision", "l2_distances", "describe", "evaluate"]
 
 
 def _columns(distances: Any, is_match: Any):
@@ -33,7 +34,9 @@ def fpr_at_recall(distances: Any, is_match: Any, recall: float = 0.95, compat: s
 
     ``compat="exact"``: threshold = the ⌈recall·P⌉-th smallest matching distance, ties with it
     accepted. ``compat="hardnet"``: DagnyT/hardnet's ``ErrorRateAt95Recall`` (a stable sort,
-    ties split by input order)."""
+    ties split by input order). ``compat="hynet"``: yuruntian/HyNet's ``cal_fpr95``, the
+    definition behind the paper's FPR95 numbers (threshold one matching distance later than
+    ``"exact"``)."""
     d, m = _columns(distances, is_match)
     return _native.fpr_at_recall(d, m, float(recall), str(compat))
 
@@ -57,6 +60,20 @@ def l2_distances(descriptors: np.ndarray, a: Any, b: Any) -> np.ndarray:
     if x.ndim != 2:
         raise InputError(f"descriptors must be (n, d), got shape {x.shape}")
     return _native.l2_distances(x, np.ascontiguousarray(a, np.uint32), np.ascontiguousarray(b, np.uint32))
+
+
+def describe(patches: Any, descriptor: str = "psift") -> np.ndarray:
+    """Describes (n, 64, 64) uint8 patches with a built-in descriptor (``"raw"``, ``"sift"``,
+    ``"rootsift"``, ``"psift"``, ``"psift-m3"``; SPEC.md §4): (n, dim) float32, computed in
+    parallel in Rust, exactly as ``porepatch eval --descriptor`` does.
+
+        x = ds.gather(ds.patches_of(ds.labels[0]))
+        d = describe(x, "psift")                           # (k, 512)
+    """
+    x = np.ascontiguousarray(patches, dtype=np.uint8)
+    if x.ndim != 3 or x.shape[1:] != (64, 64):
+        raise InputError(f"patches must be (n, 64, 64) uint8, got shape {x.shape}")
+    return _native.describe(x, descriptor)
 
 
 def evaluate(
