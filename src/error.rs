@@ -238,6 +238,14 @@ pub enum Error {
         /// Why not.
         reason: String,
     },
+    /// A helper program (the DMCE round's pycolmap mapper) could not run or failed.
+    #[error("{program}: {reason}")]
+    Subprocess {
+        /// The program and its arguments, as run.
+        program: String,
+        /// What went wrong: the exit status and the end of its stderr, or the spawn error.
+        reason: String,
+    },
     /// Another process holds the store lock needed for this operation.
     #[error("store {path} is busy: {reason}")]
     StoreBusy {

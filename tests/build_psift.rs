@@ -232,3 +232,60 @@ fn bad_options_are_errors_not_empty_lists() {
     .validate()
     .is_err());
 }
+
+#[test]
+fn the_builder_can_detect_with_psift_and_records_it() {
+    use porepatch::build::pipeline::PipelineOptions;
+    use porepatch::build::subjects::read_subjects;
+    use porepatch::build::version::{build_version, BuildOptions};
+    use porepatch::{Dataset, NoProgress, RefExpect, Store};
+
+    let dir = tempfile::tempdir().unwrap();
+    let synth = SynthOptions {
+        subjects: 1,
+        seed: 6,
+        width: 320,
+        height: 400,
+        dense_points: 3000,
+        ..Default::default()
+    };
+    porepatch::synth::generate_workspace(&dir.path().join("ws"), &synth, &NoProgress).unwrap();
+    let specs = read_subjects(&dir.path().join("ws").join("subjects.toml")).unwrap();
+    let store = Store::create(dir.path().join("store"), porepatch::Encoding::Raw).unwrap();
+    let build = |psift: Option<PsiftOptions>, r: &str| {
+        let options = BuildOptions {
+            pipeline: PipelineOptions {
+                psift,
+                ..Default::default()
+            },
+            pairs: 100,
+            ..Default::default()
+        };
+        build_version(&store, &specs, &options, r, RefExpect::Any, &NoProgress).unwrap();
+        Dataset::open(&store, r).unwrap()
+    };
+    let dog = build(None, "dog");
+    let psift = build(
+        Some(PsiftOptions {
+            target: 800,
+            upsample: true,
+        }),
+        "psift",
+    );
+    assert!(!psift.is_empty());
+    let p = &psift.manifest().provenance;
+    assert!(
+        p.keypoint_detector.contains("PSIFT"),
+        "{}",
+        p.keypoint_detector
+    );
+    assert_eq!(p.builder.options["psift"]["target"], 800);
+    // Without psift the options (and so the version ids of earlier builds) are unchanged.
+    assert!(!dog
+        .manifest()
+        .provenance
+        .builder
+        .options
+        .contains_key("psift"));
+    assert_ne!(dog.manifest().stats, psift.manifest().stats);
+}

@@ -481,10 +481,8 @@ fn train(
     }
 }
 
-#[test]
-fn hardnet_training_lowers_fpr95_and_round_trips_through_torchscript() {
-    let dir = tempfile::tempdir().unwrap();
-    let ds = real_version(dir.path());
+/// [`train`] for 100 steps on point batches of 64 labels from the version's train split.
+fn train_on_batches(dir: &Path, ds: &Dataset) -> Trained {
     let sampler_config = SamplerConfig {
         labels_per_batch: 64,
         seed: 1,
@@ -497,12 +495,19 @@ fn hardnet_training_lowers_fpr95_and_round_trips_through_torchscript() {
         size: 32,
         normalize: Normalize::PerPatch,
     };
-    let t = train(dir.path(), &ds, 100, |step| {
+    train(dir, ds, 100, |step| {
         let batch = sampler
             .batch((step / per_epoch) as u64, step % per_epoch)
             .unwrap();
-        from_batch(&ds, &batch, format, Device::Cpu).unwrap()
-    });
+        from_batch(ds, &batch, format, Device::Cpu).unwrap()
+    })
+}
+
+#[test]
+fn hardnet_training_lowers_fpr95_and_round_trips_through_torchscript() {
+    let dir = tempfile::tempdir().unwrap();
+    let ds = real_version(dir.path());
+    let t = train_on_batches(dir.path(), &ds);
     let (net, trained) = (&t.net, &t.model);
     assert!(t.after < t.before);
 
@@ -560,4 +565,89 @@ fn streamed_hardnet_training_lowers_fpr95() {
         }
     });
     assert!(t.after < t.before);
+}
+
+/// One DMCE round (features → pycolmap mapping via `tools/dmce_map.py` → metrics → selection
+/// → build) over the two synthetic subjects the models were trained on, with the untrained and
+/// the briefly trained TorchScript export as candidates: the trained one must win, and the next
+/// version must record it. Needs `python3` with pycolmap on PATH (`.ci/run` puts the venv first).
+#[test]
+fn dmce_round_selects_the_trained_model_and_records_it() {
+    use porepatch::dmce::{
+        evaluate_candidates, prepare_next_build, FeatureOptions, RoundCandidate, RoundOptions,
+    };
+    use porepatch::format::manifest::Generator;
+
+    let dir = tempfile::tempdir().unwrap();
+    let ds = real_version(dir.path());
+    let t = train_on_batches(dir.path(), &ds);
+    let opts = ModelOptions {
+        input_size: 32,
+        device: Some("cpu".into()),
+    };
+    let untrained = TorchScriptDescriptor::load(&dir.path().join("untrained.pt"), &opts).unwrap();
+    let candidates = [
+        RoundCandidate {
+            name: "untrained".into(),
+            descriptor: &untrained,
+        },
+        RoundCandidate {
+            name: "trained".into(),
+            descriptor: &t.model,
+        },
+    ];
+    let subjects = read_subjects(&dir.path().join("ws").join("subjects.toml")).unwrap();
+    let mapper = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tools")
+        .join("dmce_map.py");
+    let options = RoundOptions {
+        work: dir.path().join("dmce"),
+        mapper: vec!["python3".into(), mapper.display().to_string()],
+        features: FeatureOptions {
+            detector: porepatch::build::psift::KeypointDetector::Psift(
+                porepatch::build::psift::PsiftOptions {
+                    target: 1000,
+                    upsample: true,
+                },
+            ),
+            ..Default::default()
+        },
+        tolerance: 0.05,
+    };
+    let round = evaluate_candidates(&subjects, &candidates, &options, &NoProgress).unwrap();
+    for c in &round.candidates {
+        let a = &c.table.all;
+        eprintln!(
+            "{}: {:.1} registered, {:.1} sparse points, reprojection {:.3} px ({:?})",
+            c.name, a.registered_images, a.sparse_points, a.mean_reprojection_error, c.seconds
+        );
+    }
+    assert_eq!(round.selection.winner, "trained", "{:?}", round.selection);
+    assert_eq!(round.winner, 1);
+
+    let (specs, cloud) = prepare_next_build(&subjects, &options.work, round.winner, 2).unwrap();
+    assert!(cloud.points > 100, "{cloud:?}");
+    let store = Store::open(dir.path().join("store")).unwrap();
+    let from = store.resolve("demo").unwrap();
+    let weights = porepatch::ObjectId::of(&std::fs::read(dir.path().join("trained.pt")).unwrap());
+    let build = BuildOptions {
+        label: "v2".into(),
+        generator: Generator {
+            name: "trained".into(),
+            architecture: "L2Net".into(),
+            weights_blake3: Some(weights),
+            trained_on: Some(from),
+        },
+        parents: vec![from],
+        pairs: 500,
+        ..Default::default()
+    };
+    let report = build_version(&store, &specs, &build, "v2", RefExpect::Any, &NoProgress).unwrap();
+    assert!(report.failed.is_empty(), "{:?}", report.failed);
+    let next = Dataset::open(&store, "v2").unwrap();
+    let g = &next.manifest().provenance.generator;
+    assert_eq!((g.name.as_str(), g.trained_on), ("trained", Some(from)));
+    assert_eq!(g.weights_blake3, Some(weights));
+    assert_eq!(next.manifest().parents, vec![from]);
+    assert!(!next.is_empty());
 }

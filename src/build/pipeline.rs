@@ -10,6 +10,7 @@ use super::anchor::KeypointGrid;
 use super::detect::{detect_dog, read_keypoints_file, DogOptions, Keypoint};
 use super::extract::extract_patch;
 use super::image::GrayImage;
+use super::psift::{detect_psift, PsiftOptions};
 use super::subjects::SubjectSpec;
 use super::timing::{Stage, Timings};
 use crate::colmap::dense::{read_depth_map, read_fused_ply, read_fused_vis, DepthMap};
@@ -29,6 +30,9 @@ pub struct PipelineOptions {
     pub min_dense_points: usize,
     /// The built-in detector's options.
     pub dog: DogOptions,
+    /// Use PSIFT's detector with its adaptive threshold instead of `dog` (`None`: `dog`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub psift: Option<PsiftOptions>,
     /// Relative depth tolerance of the depth-map visibility test (0.01).
     pub depth_tolerance: f32,
 }
@@ -40,6 +44,7 @@ impl Default for PipelineOptions {
             min_views: 2,
             min_dense_points: 100,
             dog: DogOptions::default(),
+            psift: None,
             depth_tolerance: 0.01,
         }
     }
@@ -200,7 +205,14 @@ fn run(
     let frontal_image = views.load_image(frontal, timings)?;
     let keypoints: Vec<Keypoint> = match &spec.keypoints {
         Some(path) => read_keypoints_file(path)?,
-        None => timings.time(Stage::Detect, || detect_dog(&frontal_image, &options.dog)),
+        None => match &options.psift {
+            Some(p) => {
+                timings
+                    .time(Stage::Detect, || detect_psift(&frontal_image, p))?
+                    .keypoints
+            }
+            None => timings.time(Stage::Detect, || detect_dog(&frontal_image, &options.dog)),
+        },
     };
     drop(frontal_image);
     if keypoints.is_empty() {

@@ -50,6 +50,9 @@ pub struct BuildOptions {
     pub use_cache: bool,
     /// Creation time (RFC 3339); `None` = `SOURCE_DATE_EPOCH` or now.
     pub created: Option<String>,
+    /// Further entries of `provenance.builder.options` (e.g. `dmce`: how the point clouds of a
+    /// DMCE round were made); must not reuse the builder's own option names.
+    pub recorded: BTreeMap<String, serde_json::Value>,
 }
 
 impl Default for BuildOptions {
@@ -71,6 +74,7 @@ impl Default for BuildOptions {
             shard_bytes: crate::writer::DEFAULT_SHARD_BYTES,
             use_cache: true,
             created: None,
+            recorded: BTreeMap::new(),
         }
     }
 }
@@ -199,16 +203,24 @@ fn provenance(options: &BuildOptions, subjects_with_keypoint_files: usize) -> Pr
     opts.insert("min_dense_points".into(), p.min_dense_points.into());
     opts.insert("depth_tolerance".into(), json_value(&p.depth_tolerance));
     opts.insert("dog".into(), json_value(d));
+    if let Some(psift) = &p.psift {
+        opts.insert("psift".into(), json_value(psift));
+    }
     opts.insert("pairs".into(), options.pairs.into());
     // A u64 may exceed 2^53 - 1, the largest integer a canonical manifest holds (SPEC.md §5.1).
     opts.insert("pair_seed".into(), options.pair_seed.to_string().into());
     opts.insert("shard_bytes".into(), options.shard_bytes.into());
+    for (k, v) in &options.recorded {
+        opts.entry(k.clone()).or_insert_with(|| v.clone());
+    }
     Provenance {
         generator: options.generator.clone(),
         // Names only: the detector's parameters are recorded as numbers in `builder.options.dog`
         // (formatting floats into a string would tie the version id to one language's printer).
         keypoint_detector: if subjects_with_keypoint_files > 0 {
             format!("keypoints files ({subjects_with_keypoint_files} subjects), else porepatch DoG (builder.options.dog)")
+        } else if p.psift.is_some() {
+            "porepatch PSIFT detector, adaptive pore ratio (builder.options.psift)".to_string()
         } else {
             "porepatch DoG, PSIFT-style fine scales (builder.options.dog)".to_string()
         },

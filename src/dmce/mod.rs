@@ -10,13 +10,20 @@
 mod compare;
 mod features;
 mod matching;
+mod round;
 mod select;
+mod sparse_cloud;
 mod table;
 
 pub use compare::{compare, Comparison};
 pub use features::{extract_and_match, FeatureOptions, FeatureReport, StageSeconds};
 pub use matching::{match_descriptors, MatchOptions};
+pub use round::{
+    evaluate_candidates, prepare_next_build, CandidateReport, CandidateSeconds, RoundCandidate,
+    RoundOptions, RoundReport,
+};
 pub use select::{render_selection, select, Candidate, Criterion, Selection, Step};
+pub use sparse_cloud::{write_sparse_as_fused, SparseCloud};
 pub use table::{
     mean_row, metrics_table, read_metrics_file, render_table, MetricsFile, MetricsRow,
     MetricsTable, SubjectRow,

@@ -63,8 +63,12 @@ pub struct BuildArgs {
     #[arg(long, default_value_t = 100)]
     pub min_dense_points: usize,
     /// DoG contrast threshold (intensities in [0, 1]).
-    #[arg(long)]
+    #[arg(long, conflicts_with = "target_keypoints")]
     pub contrast_threshold: Option<f32>,
+    /// Detect with PSIFT's detector (the paper's parameters), its threshold searched for this
+    /// many keypoints on the frontal image, instead of the fixed-threshold DoG.
+    #[arg(long, value_name = "N")]
+    pub target_keypoints: Option<usize>,
     /// Verification pairs over the test split.
     #[arg(long, default_value_t = 100_000)]
     pub pairs: usize,
@@ -120,6 +124,12 @@ pub fn run_build(args: &BuildArgs) -> Result<BuildReport> {
     if let Some(c) = args.contrast_threshold {
         pipeline.dog.contrast_threshold = c;
     }
+    pipeline.psift = args
+        .target_keypoints
+        .map(|target| porepatch::build::psift::PsiftOptions {
+            target,
+            upsample: true,
+        });
     let options = BuildOptions {
         pipeline,
         dataset: args.dataset.clone(),
@@ -261,6 +271,7 @@ pub fn run_demo(
         min_views: 2,
         min_dense_points: 100,
         contrast_threshold: None,
+        target_keypoints: None,
         pairs: 100_000,
         seed,
         no_cache: false,

@@ -160,22 +160,9 @@ fn print_json(value: &impl serde::Serialize) {
     );
 }
 
-/// Arguments of `porepatch features`.
+/// Detection, description and matching flags shared by `features` and `dmce`.
 #[derive(Args, Debug)]
-pub struct FeaturesArgs {
-    /// One subject's COLMAP workspace: `images/` and a sparse model (for the intrinsics and the
-    /// image list).
-    #[arg(long, value_name = "WS")]
-    workspace: PathBuf,
-    /// Descriptor: raw, sift, rootsift, psift, psift-m3, or a TorchScript FILE.pt (needs --features tch).
-    #[arg(long, default_value = "sift")]
-    descriptor: String,
-    /// The database to write (COLMAP 4.2 schema).
-    #[arg(long, value_name = "FILE")]
-    db: PathBuf,
-    /// Replace an existing database (only once the new one is complete).
-    #[arg(long)]
-    overwrite: bool,
+pub struct MatchingArgs {
     /// Ratio test: nearest / second-nearest distance at most this (1 disables it).
     #[arg(long, default_value_t = 0.8)]
     ratio: f32,
@@ -207,6 +194,70 @@ pub struct FeaturesArgs {
     /// TorchScript models: device (cpu, cuda, cuda:N).
     #[arg(long)]
     device: Option<String>,
+}
+
+impl MatchingArgs {
+    /// How TorchScript descriptors are run.
+    pub fn model_options(&self) -> porepatch::describe::ModelOptions {
+        porepatch::describe::ModelOptions {
+            input_size: self.input_size,
+            device: self.device.clone(),
+        }
+    }
+
+    /// The library's options for these flags.
+    pub fn feature_options(&self, overwrite: bool) -> Result<porepatch::dmce::FeatureOptions> {
+        use porepatch::build::psift::{KeypointDetector, PsiftOptions};
+        if let (Some(c), "psift") = (self.contrast_threshold, self.detector.as_str()) {
+            return Err(Error::input(
+                "--contrast-threshold",
+                c,
+                "applies to --detector dog only (psift searches its threshold)",
+            ));
+        }
+        let detector = if self.detector == "dog" {
+            let mut dog = porepatch::build::detect::DogOptions::default();
+            if let Some(c) = self.contrast_threshold {
+                dog.contrast_threshold = c;
+            }
+            KeypointDetector::Dog(dog)
+        } else {
+            KeypointDetector::Psift(PsiftOptions {
+                target: self.target_keypoints,
+                upsample: !self.no_upsample,
+            })
+        };
+        let mut options = porepatch::dmce::FeatureOptions {
+            detector,
+            max_keypoints: self.max_keypoints,
+            overwrite,
+            ..Default::default()
+        };
+        options.matching.ratio = self.ratio;
+        options.matching.mutual = !self.no_mutual;
+        options.matching.min_matches = self.min_matches;
+        Ok(options)
+    }
+}
+
+/// Arguments of `porepatch features`.
+#[derive(Args, Debug)]
+pub struct FeaturesArgs {
+    /// One subject's COLMAP workspace: `images/` and a sparse model (for the intrinsics and the
+    /// image list).
+    #[arg(long, value_name = "WS")]
+    workspace: PathBuf,
+    /// Descriptor: raw, sift, rootsift, psift, psift-m3, or a TorchScript FILE.pt (needs --features tch).
+    #[arg(long, default_value = "sift")]
+    descriptor: String,
+    /// The database to write (COLMAP 4.2 schema).
+    #[arg(long, value_name = "FILE")]
+    db: PathBuf,
+    /// Replace an existing database (only once the new one is complete).
+    #[arg(long)]
+    overwrite: bool,
+    #[command(flatten)]
+    matching: MatchingArgs,
     /// Print the report as JSON.
     #[arg(long)]
     json: bool,
@@ -214,38 +265,8 @@ pub struct FeaturesArgs {
 
 /// Runs `porepatch features`.
 pub fn run_features(args: &FeaturesArgs) -> Result<()> {
-    let model_options = porepatch::describe::ModelOptions {
-        input_size: args.input_size,
-        device: args.device.clone(),
-    };
-    let descriptor = porepatch::describe::open(&args.descriptor, &model_options)?;
-    let mut options = porepatch::dmce::FeatureOptions {
-        overwrite: args.overwrite,
-        ..Default::default()
-    };
-    options.matching.ratio = args.ratio;
-    options.matching.mutual = !args.no_mutual;
-    options.matching.min_matches = args.min_matches;
-    options.max_keypoints = args.max_keypoints;
-    if let (Some(c), "psift") = (args.contrast_threshold, args.detector.as_str()) {
-        return Err(porepatch::Error::input(
-            "--contrast-threshold",
-            c,
-            "applies to --detector dog only (psift searches its threshold)",
-        ));
-    }
-    options.detector = if args.detector == "dog" {
-        let mut dog = porepatch::build::detect::DogOptions::default();
-        if let Some(c) = args.contrast_threshold {
-            dog.contrast_threshold = c;
-        }
-        porepatch::build::psift::KeypointDetector::Dog(dog)
-    } else {
-        porepatch::build::psift::KeypointDetector::Psift(porepatch::build::psift::PsiftOptions {
-            target: args.target_keypoints,
-            upsample: !args.no_upsample,
-        })
-    };
+    let descriptor = porepatch::describe::open(&args.descriptor, &args.matching.model_options())?;
+    let options = args.matching.feature_options(args.overwrite)?;
     let report = porepatch::dmce::extract_and_match(
         &args.workspace,
         descriptor.as_ref(),
@@ -268,7 +289,7 @@ pub fn run_features(args: &FeaturesArgs) -> Result<()> {
             if report.descriptors_stored { ", stored" } else { ", not stored" },
             report.matched_pairs,
             report.pairs,
-            args.min_matches,
+            args.matching.min_matches,
             report.matches,
             s.describe,
             s.matching,

@@ -7,8 +7,8 @@ pub const CHECK_FAILED: u8 = 1;
 /// Bad usage or bad input: arguments, input files, or store data that breaks a rule of the
 /// format (a corrupt or forged object, a missing ref). Clap's usage errors also exit 2.
 pub const BAD_INPUT: u8 = 2;
-/// The environment failed: an I/O error such as a full disk or a permission denied, or a remote
-/// store that did not answer (after retries).
+/// The environment failed: an I/O error such as a full disk or a permission denied, a remote
+/// store that did not answer (after retries), or a helper program that failed.
 pub const IO_ERROR: u8 = 3;
 /// Another writer got there first (a compare-and-swap ref conflict) or holds the store lock:
 /// worth retrying.
@@ -19,7 +19,7 @@ pub const BROKEN_PIPE: u8 = 141;
 /// The exit code of a failed command.
 pub fn of(e: &Error) -> u8 {
     match e {
-        Error::Io { .. } | Error::Remote { .. } => IO_ERROR,
+        Error::Io { .. } | Error::Remote { .. } | Error::Subprocess { .. } => IO_ERROR,
         Error::RefConflict { .. } | Error::StoreBusy { .. } => CONFLICT,
         _ => BAD_INPUT,
     }

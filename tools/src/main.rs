@@ -4,6 +4,7 @@ mod build_cmd;
 mod convert_cmd;
 mod diff_cmd;
 mod dmce_cmd;
+mod dmce_round_cmd;
 mod eval_cmd;
 mod exit;
 mod mine_cmd;
@@ -150,6 +151,12 @@ enum Command {
         after_help = "Example:\n  porepatch select hynet=hynet.json afsrnet=afsrnet.json\n  porepatch select a=a.json b=b.json --tolerance 0.05 --json"
     )]
     Select(dmce_cmd::SelectArgs),
+    /// One DMCE round: each candidate's features, pycolmap mapping and metrics per subject, the
+    /// selection rule, and the next version built from the winner's reconstructions.
+    #[command(
+        after_help = "Example:\n  porepatch dmce --workspace ws --store demo-store --from demo --candidates untrained.pt,trained.pt --ref v2\n  porepatch dmce --workspace ws --store demo-store --from demo --candidates sift,raw --ref v2 --target-keypoints 1500 --json"
+    )]
+    Dmce(dmce_round_cmd::DmceArgs),
     /// Print an epoch's streaming order: `position index rank worker` per sample.
     #[command(
         after_help = "Example:\n  porepatch stream-order demo-store demo --seed 7 --epoch 2 --world-size 2 --workers 3 --batch-size 64\n  porepatch stream-order demo-store demo --world-size 4 --batch-size 64 --from state.json"
@@ -330,6 +337,7 @@ fn run(cli: Cli) -> porepatch::Result<ExitCode> {
         Command::ReconMetrics(args) => dmce_cmd::run_recon_metrics(&args)?,
         Command::Features(args) => dmce_cmd::run_features(&args)?,
         Command::Select(args) => dmce_cmd::run_select(&args)?,
+        Command::Dmce(args) => dmce_round_cmd::run(&args)?,
         Command::Clone(args) => transfer_cmd::run_clone(&args)?,
         Command::Build(args) => {
             let start = std::time::Instant::now();
