@@ -140,3 +140,32 @@ fn the_builder_builds_a_version_from_the_sparse_cloud() {
     assert!(report.failed.is_empty(), "{:?}", report.failed);
     assert!(report.patches > 0);
 }
+
+#[test]
+fn a_lone_cameras_file_is_read_with_the_model_checks() {
+    let dir = tempfile::tempdir().unwrap();
+    let list = synth(&dir.path().join("ws"));
+    let spec = &read_subjects(&list).unwrap()[0];
+    let model = spec.workspace.join("sparse").join("0");
+    let rec = read_model(&model).unwrap();
+    for f in ["cameras.bin", "cameras.txt"] {
+        assert_eq!(
+            porepatch::colmap::read_cameras(model.join(f)).unwrap(),
+            rec.cameras
+        );
+    }
+    // Truncated binary and a bad text record are errors naming the file.
+    let bin = std::fs::read(model.join("cameras.bin")).unwrap();
+    let cut = dir.path().join("cameras.bin");
+    std::fs::write(&cut, &bin[..bin.len() - 3]).unwrap();
+    let err = porepatch::colmap::read_cameras(&cut)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("cameras.bin"), "{err}");
+    let txt = dir.path().join("cameras.txt");
+    std::fs::write(&txt, "1 PINHOLE 640 480 500 500\n").unwrap();
+    let err = porepatch::colmap::read_cameras(&txt)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("cameras.txt"), "{err}");
+}

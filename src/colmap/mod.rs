@@ -23,7 +23,7 @@ pub use dense::{
 pub use metrics::{
     model_dirs, recon_metrics, sparse_metrics, MetricsInputs, ReconMetrics, SparseMetrics,
 };
-pub use read::{read_model, ModelBytes};
+pub use read::{read_cameras, read_model, ModelBytes};
 pub use read_binary::{read_binary, read_binary_from_bytes};
 pub use read_text::{read_text, read_text_from_bytes};
 pub use rigs::{SENSOR_CAMERA, SENSOR_IMU};

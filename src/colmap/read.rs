@@ -3,7 +3,7 @@
 //! (an image names a known camera, a track names a known image and an existing 2D point that
 //! points back at it, a 2D point names a known 3D point, rigs and frames are consistent).
 
-use std::collections::{HashMap, HashSet};
+use std::collections::{BTreeMap, HashMap, HashSet};
 use std::path::{Path, PathBuf};
 
 use super::rigs::SENSOR_CAMERA;
@@ -84,6 +84,32 @@ pub(crate) fn read_files(
         frames: frames.as_deref(),
     };
     parse(names, &files)
+}
+
+/// Reads a lone cameras file (`cameras.txt` or `cameras.bin`, by extension) with the same checks
+/// as [`read_model`]: the intrinsics of a workspace that has no sparse model yet.
+pub fn read_cameras(path: impl AsRef<Path>) -> Result<BTreeMap<u32, Camera>> {
+    let path = path.as_ref();
+    let binary = path.extension().is_some_and(|e| e == "bin");
+    let dir = path.parent().unwrap_or(Path::new("."));
+    let mut names = ModelNames::new(dir, if binary { "bin" } else { "txt" });
+    names.cameras = path.to_path_buf();
+    let cameras = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    // No images and no points: a text file with no records, a binary one with a zero count.
+    let empty: &[u8] = if binary { &[0u8; 8] } else { b"" };
+    let files = ModelBytes {
+        cameras: &cameras,
+        images: empty,
+        points3d: empty,
+        rigs: None,
+        frames: None,
+    };
+    let rec = if binary {
+        super::read_binary::parse_binary(&names, &files)?
+    } else {
+        super::read_text::parse_text(&names, &files)?
+    };
+    Ok(rec.cameras)
 }
 
 /// Reads the sparse model in `dir`: binary (`cameras.bin`, `images.bin`, `points3D.bin`, plus

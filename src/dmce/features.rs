@@ -24,7 +24,7 @@ use crate::build::image::GrayImage;
 use crate::build::pipeline::image_file;
 use crate::build::psift::{KeypointDetector, PsiftOptions};
 use crate::colmap::database_write::{write_database, ImageFeatures, PairMatches};
-use crate::colmap::{model_dirs, read_model, Reconstruction};
+use crate::colmap::{model_dirs, read_cameras, read_model, Image, Pose, Reconstruction};
 use crate::describe::Descriptor;
 use crate::error::{Error, Result};
 use crate::format::PATCH_BYTES;
@@ -98,14 +98,12 @@ struct Described {
 }
 
 /// The sparse model and image directory of a workspace (or a bare model directory whose images
-/// are in `../images` or `images` beside it).
+/// are in `../images` or `images` beside it); without a model, the cameras of `cameras.txt` /
+/// `cameras.bin` (in the workspace or `sparse/`) for the images of `images/`
+/// ([`cameras_only`]).
 fn locate(workspace: &Path) -> Result<(PathBuf, PathBuf, Reconstruction)> {
     let Some(model) = model_dirs(workspace).into_iter().next() else {
-        return Err(Error::parse(
-            workspace,
-            "workspace",
-            "no sparse model (cameras, images, points3D) for the intrinsics and image list",
-        ));
+        return cameras_only(workspace);
     };
     let images = if model.ends_with("dense/sparse") {
         workspace.join("dense").join("images")
@@ -121,6 +119,78 @@ fn locate(workspace: &Path) -> Result<(PathBuf, PathBuf, Reconstruction)> {
     }
     let rec = read_model(&model)?;
     Ok((model, images, rec))
+}
+
+/// Image files `features` reads (what `GrayImage::load` decodes).
+const IMAGE_EXTENSIONS: [&str; 3] = ["png", "jpg", "jpeg"];
+
+/// A workspace with intrinsics but no sparse model yet: the images of `WS/images` in name order
+/// get ids 1, 2, … and either the one camera of the cameras file or, with one camera per image,
+/// the cameras in id order (the k-th image by name gets the k-th camera by id).
+fn cameras_only(workspace: &Path) -> Result<(PathBuf, PathBuf, Reconstruction)> {
+    let candidates = [workspace.to_path_buf(), workspace.join("sparse")];
+    let Some(file) = candidates
+        .iter()
+        .flat_map(|d| ["cameras.bin", "cameras.txt"].map(|f| d.join(f)))
+        .find(|p| p.is_file())
+    else {
+        return Err(Error::parse(
+            workspace,
+            "workspace",
+            "no sparse model (cameras, images, points3D) and no cameras.txt or cameras.bin for \
+             the intrinsics",
+        ));
+    };
+    let cameras = read_cameras(&file)?;
+    let images = workspace.join("images");
+    let mut names: Vec<String> = std::fs::read_dir(&images)
+        .map_err(|e| Error::io(&images, e))?
+        .filter_map(|e| e.ok())
+        .filter(|e| e.file_type().is_ok_and(|t| t.is_file()))
+        .filter_map(|e| e.file_name().into_string().ok())
+        .filter(|n| {
+            let lower = n.to_ascii_lowercase();
+            IMAGE_EXTENSIONS
+                .iter()
+                .any(|x| lower.ends_with(&format!(".{x}")))
+        })
+        .collect();
+    names.sort();
+    let camera_ids: Vec<u32> = cameras.keys().copied().collect();
+    let image_count = names.len();
+    let camera_of = |k: usize| match camera_ids.len() {
+        1 => Ok(camera_ids[0]),
+        n if n == image_count => Ok(camera_ids[k]),
+        n => Err(Error::parse(
+            &file,
+            "cameras",
+            format_args!(
+                "{n} cameras for {image_count} images: give one camera for all images, or one \
+                 per image (assigned in name order)"
+            ),
+        )),
+    };
+    let mut rec = Reconstruction {
+        cameras,
+        ..Default::default()
+    };
+    for (k, name) in names.into_iter().enumerate() {
+        let image_id = u32::try_from(k + 1)
+            .map_err(|_| Error::input("images", k + 1, "at most 2^32 − 1 images"))?;
+        rec.image_order.push(image_id);
+        let camera_id = camera_of(k)?;
+        rec.images.insert(
+            image_id,
+            Image {
+                image_id,
+                cam_from_world: Pose::IDENTITY,
+                camera_id,
+                name,
+                points2d: Vec::new(),
+            },
+        );
+    }
+    Ok((file, images, rec))
 }
 
 fn describe_image(

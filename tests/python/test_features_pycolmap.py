@@ -25,10 +25,10 @@ def subject(tmp_path_factory):
     return root / "ws" / "s000"
 
 
-def features(ws, db, *extra):
+def features(ws, db, *extra, target="1500"):
     # PSIFT's detector (the default) aiming at 1500 keypoints per 480×640 view: the paper's
     # 10,000 is for 7.1 MP images, and exhaustive matching is quadratic in it.
-    out = run_cli("features", "--workspace", ws, "--db", db, "--json", "--target-keypoints", "1500", *extra)
+    out = run_cli("features", "--workspace", ws, "--db", db, "--json", "--target-keypoints", target, *extra)
     return json.loads(out.stdout)
 
 
@@ -121,3 +121,34 @@ def test_non_sift_descriptors_are_matched_but_not_stored(subject, tmp_path):
         assert db.num_descriptors() == db.num_keypoints() > 0
     finally:
         db.close()
+
+
+def test_a_workspace_with_only_cameras_txt(subject, tmp_path):
+    """No sparse model yet: the intrinsics from cameras.txt, the images from images/."""
+    import shutil
+
+    ws = tmp_path / "ws"
+    shutil.copytree(subject / "images", ws / "images")
+    shutil.copy(subject / "sparse" / "0" / "cameras.txt", ws / "cameras.txt")
+    full, bare = tmp_path / "full.db", tmp_path / "bare.db"
+    features(subject, full, "--descriptor", "sift", target="300")
+    report = features(ws, bare, "--descriptor", "sift", target="300")
+    assert report["images"] == 16 and report["model"].endswith("cameras.txt")
+    a, b = pycolmap.Database.open(str(full)), pycolmap.Database.open(str(bare))
+    try:
+        by_name = lambda db: {im.name: im for im in db.read_all_images()}  # noqa: E731
+        fa, fb = by_name(a), by_name(b)
+        assert sorted(fa) == sorted(fb)
+        for name, im in fb.items():
+            # The k-th image by name has the k-th camera by id: the synthetic rig's own pairing.
+            assert b.read_camera(im.camera_id).params.tolist() == a.read_camera(fa[name].camera_id).params.tolist()
+            assert (np.asarray(b.read_keypoints(im.image_id)) == np.asarray(a.read_keypoints(fa[name].image_id))).all()
+        assert b.num_matches() == a.num_matches()
+    finally:
+        a.close()
+        b.close()
+    # Two cameras for sixteen images cannot be assigned: exit 2, saying how to fix it.
+    lines = [l for l in (ws / "cameras.txt").read_text().splitlines() if l and not l.startswith("#")]
+    (ws / "cameras.txt").write_text("\n".join(lines[:2]) + "\n")
+    out = run_cli("features", "--workspace", ws, "--db", tmp_path / "x.db", check=False)
+    assert out.returncode == 2 and "2 cameras for 16 images" in out.stderr, out.stderr
