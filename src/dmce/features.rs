@@ -105,11 +105,7 @@ fn locate(workspace: &Path) -> Result<(PathBuf, PathBuf, Reconstruction)> {
     let Some(model) = model_dirs(workspace).into_iter().next() else {
         return cameras_only(workspace);
     };
-    let images = if model.ends_with("dense/sparse") {
-        workspace.join("dense").join("images")
-    } else {
-        workspace.join("images")
-    };
+    let images = image_dir(workspace);
     if !images.is_dir() {
         return Err(Error::parse(
             workspace,
@@ -119,6 +115,15 @@ fn locate(workspace: &Path) -> Result<(PathBuf, PathBuf, Reconstruction)> {
     }
     let rec = read_model(&model)?;
     Ok((model, images, rec))
+}
+
+/// The image directory `features` reads for `workspace`: `dense/images` beside a model in
+/// `dense/sparse` (COLMAP's undistorted workspace), else `images`.
+pub(crate) fn image_dir(workspace: &Path) -> PathBuf {
+    match model_dirs(workspace).first() {
+        Some(model) if model.ends_with("dense/sparse") => workspace.join("dense").join("images"),
+        _ => workspace.join("images"),
+    }
 }
 
 /// Image files `features` reads (what `GrayImage::load` decodes).

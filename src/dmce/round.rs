@@ -22,7 +22,7 @@ use std::time::Instant;
 
 use serde::Serialize;
 
-use super::features::{extract_and_match, FeatureOptions};
+use super::features::{extract_and_match, image_dir, FeatureOptions};
 use super::select::{select, Candidate, Selection};
 use super::sparse_cloud::{write_sparse_as_fused, SparseCloud};
 use super::table::{mean_row, MetricsRow, MetricsTable, SubjectRow};
@@ -96,10 +96,6 @@ fn candidate_dir(work: &Path, candidate: usize, subject: usize) -> PathBuf {
         .join(format!("s{subject}"))
 }
 
-fn images_dir(spec: &SubjectSpec) -> PathBuf {
-    spec.workspace.join("images")
-}
-
 /// Runs features, mapping and metrics for every candidate over `subjects`, then the selection
 /// rule over their "All Subjects" rows (dense points stand in only when every candidate has
 /// them; the mapper makes none, so sparse points are the point cloud).
@@ -141,7 +137,7 @@ pub fn evaluate_candidates(
             if sparse.exists() {
                 std::fs::remove_dir_all(&sparse).map_err(|e| Error::io(&sparse, e))?;
             }
-            run_mapper(&options.mapper, &db, &images_dir(spec), &sparse)?;
+            run_mapper(&options.mapper, &db, &image_dir(&spec.workspace), &sparse)?;
             seconds.mapping += t.elapsed().as_secs_f64();
             measured.push(SubjectSpec {
                 workspace: dir,
@@ -239,14 +235,9 @@ fn run_mapper(mapper: &[String], db: &Path, images: &Path, out: &Path) -> Result
     })?;
     if !output.status.success() || output.stdout.len() > MAX_MAPPER_OUTPUT {
         let err = String::from_utf8_lossy(&output.stderr);
-        let tail: String = err
-            .chars()
-            .rev()
-            .take(2000)
-            .collect::<Vec<_>>()
-            .into_iter()
-            .rev()
-            .collect();
+        // The last 2000 characters: where a Python traceback says what failed.
+        let start = err.char_indices().rev().nth(1999).map_or(0, |(i, _)| i);
+        let tail = &err[start..];
         return Err(Error::Subprocess {
             program: shown,
             reason: format!(
@@ -281,7 +272,7 @@ pub fn prepare_next_build(
         if to.exists() {
             std::fs::remove_dir_all(&to).map_err(|e| Error::io(&to, e))?;
         }
-        link_images(&images_dir(spec), &to.join("images"))?;
+        link_images(&image_dir(&spec.workspace), &to.join("images"))?;
         if !model_dirs(&from).is_empty() {
             // The model recon_metrics measured: the one with the most registered images.
             let model = recon_metrics(&from, &MetricsInputs::default())?.model;

@@ -13,8 +13,8 @@ import math
 import numpy as np
 import pytest
 
-porepatch = pytest.importorskip("porepatch", reason="the porepatch wheel must be installed (.ci/run)")
-from porepatch.eval import describe  # noqa: E402
+import porepatch  # the wheel .ci/run installs: missing, this fails rather than skips
+from porepatch.eval import describe
 
 # (octave, cells, orientations, magnification, window σ, clip, root), SPEC.md §4.
 CONFIGS = {

@@ -87,6 +87,15 @@ fn resolve(store: &Store, name: &str) -> Result<ObjectId> {
     store.resolve(name)
 }
 
+/// BLAKE3 of a descriptor's weights file (`provenance.generator.weights_blake3`).
+pub fn hash_weights(path: &Path) -> Result<ObjectId> {
+    let bytes = std::fs::read(path).map_err(|e| porepatch::Error::Io {
+        path: path.to_path_buf(),
+        source: e,
+    })?;
+    Ok(ObjectId::of(&bytes))
+}
+
 /// Runs `porepatch build`.
 pub fn run_build(args: &BuildArgs) -> Result<BuildReport> {
     let store = stores::open_or_create(&args.store)?;
@@ -95,16 +104,11 @@ pub fn run_build(args: &BuildArgs) -> Result<BuildReport> {
         .clone()
         .unwrap_or_else(|| args.workspace.join("subjects.toml"));
     let specs = read_subjects(&list)?;
-    let weights = match &args.generator_weights {
-        Some(path) => {
-            let bytes = std::fs::read(path).map_err(|e| porepatch::Error::Io {
-                path: path.clone(),
-                source: e,
-            })?;
-            Some(ObjectId::of(&bytes))
-        }
-        None => None,
-    };
+    let weights = args
+        .generator_weights
+        .as_deref()
+        .map(hash_weights)
+        .transpose()?;
     let trained_on = args
         .trained_on
         .as_deref()

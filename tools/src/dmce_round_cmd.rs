@@ -14,7 +14,7 @@ use porepatch::dmce::{
     RoundOptions,
 };
 use porepatch::format::manifest::Generator;
-use porepatch::{Error, ObjectId, RefExpect, Result};
+use porepatch::{Error, RefExpect, Result};
 use serde_json::json;
 
 use crate::dmce_cmd::MatchingArgs;
@@ -90,14 +90,6 @@ fn candidate_name(spec: &str) -> String {
     }
 }
 
-fn blake3_of_file(path: &Path) -> Result<ObjectId> {
-    let bytes = std::fs::read(path).map_err(|e| Error::Io {
-        path: path.to_path_buf(),
-        source: e,
-    })?;
-    Ok(ObjectId::of(&bytes))
-}
-
 /// Runs `porepatch dmce`.
 pub fn run(args: &DmceArgs) -> Result<()> {
     let store = stores::open(&args.store)?;
@@ -148,7 +140,7 @@ pub fn run(args: &DmceArgs) -> Result<()> {
     let spec = &args.candidates[round.winner];
     let trained = is_model_file(spec);
     let weights = trained
-        .then(|| blake3_of_file(Path::new(spec)))
+        .then(|| crate::build_cmd::hash_weights(Path::new(spec)))
         .transpose()?;
     let mut recorded = BTreeMap::new();
     recorded.insert(

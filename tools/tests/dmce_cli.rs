@@ -6,7 +6,7 @@ mod common;
 
 use std::path::Path;
 
-use common::{fails, ok, s};
+use common::{fails, ok, s, small_workspaces};
 use serde_json::Value;
 
 fn json(text: &str) -> Value {
@@ -97,19 +97,7 @@ fn select_refuses_bad_arguments() {
 fn recon_metrics_of_synthetic_workspaces() {
     let dir = tempfile::tempdir().unwrap();
     let ws = dir.path().join("ws");
-    ok(&[
-        "synth",
-        "--out",
-        s(&ws),
-        "--subjects",
-        "2",
-        "--width",
-        "200",
-        "--height",
-        "150",
-        "--dense-points",
-        "600",
-    ]);
+    small_workspaces(&ws, 2);
     let one = json(&ok(&["recon-metrics", s(&ws.join("s000")), "--json"]));
     let images = std::fs::read_dir(ws.join("s000").join("images"))
         .unwrap()

@@ -80,12 +80,17 @@ pub fn procedural_demo(dir: &Path, subjects: u32, labels: u32, views: u32) -> Pa
 
 /// A one-subject synthetic COLMAP workspace at `dir`, small enough to build in a second.
 pub fn small_workspace(dir: &Path) {
+    small_workspaces(dir, 1);
+}
+
+/// `subjects` synthetic COLMAP workspaces of 200×150 px and 600 dense points at `dir`.
+pub fn small_workspaces(dir: &Path, subjects: u32) {
     ok(&[
         "synth",
         "--out",
         s(dir),
         "--subjects",
-        "1",
+        &subjects.to_string(),
         "--width",
         "200",
         "--height",
