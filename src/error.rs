@@ -195,6 +195,15 @@ pub enum Error {
         /// Number of patches available.
         len: u64,
     },
+    /// A build's reducer found subjects without a valid result (their units have not run, ran
+    /// with other inputs or options, or left a damaged record).
+    #[error("build of store {} is incomplete: {} subject(s) without a result: {}", store.display(), missing.len(), list_missing(missing))]
+    Incomplete {
+        /// The store.
+        store: PathBuf,
+        /// `(subject id, why)`, in id order.
+        missing: Vec<(String, String)>,
+    },
     /// A compare-and-swap ref update that found another value.
     #[error("ref {name:?} changed concurrently: expected {expected}, found {found}")]
     RefConflict {
@@ -369,4 +378,18 @@ fn unsupported_format(id: &str, found: &str) -> String {
         "manifest {id} has format {found:?}; this reader understands porepatch/{} ({advice})",
         crate::format::manifest::FORMAT_MAJOR
     )
+}
+
+/// The first missing subjects of [`Error::Incomplete`], with reasons.
+fn list_missing(missing: &[(String, String)]) -> String {
+    const SHOWN: usize = 8;
+    let mut out: Vec<String> = missing
+        .iter()
+        .take(SHOWN)
+        .map(|(id, why)| format!("{id} ({why})"))
+        .collect();
+    if missing.len() > SHOWN {
+        out.push(format!("and {} more", missing.len() - SHOWN));
+    }
+    out.join(", ")
 }

@@ -36,15 +36,16 @@
 //! |---|---|
 //! | [`format`](mod@format) | [`Manifest`], [`ObjectId`]/[`VersionId`], shard ([`format::shard`]) and table ([`format::tables`]) codecs, [`format::jcs`] canonical JSON |
 //! | [`store`] | [`Store`] (objects, refs, `verify`, `gc`) on a directory or a URL (`s3://`, `gs://`, `az://`, `http(s)://`, `memory://`) with [`StoreOptions`] and its verified [`store::Cache`]; [`store::transfer`] (push, pull, clone); [`Encoding`], [`RefExpect`] |
-//! | [`writer`] | [`VersionWriter`], [`CommitOptions`], [`PairSource`], [`SubjectInput`] |
+//! | [`writer`] | [`VersionWriter`], [`CommitOptions`], [`PairSource`], [`SubjectInput`]; per subject: [`writer::write_subject`] → [`writer::SubjectPart`] → [`writer::assemble_version`] |
 //! | [`load`] | [`Dataset`], [`OpenOptions`]/[`Residency`], [`View`], [`Normalize`], [`load::verify_store`] |
 //! | [`sample`], [`describe`], [`eval`] | batch samplers; descriptors; FPR95/AUC/AP, mining, [`eval::derive_with_hard_pairs`] |
 //! | [`convert`] | UBC PhotoTour export/import |
 //! | [`diff`] | [`diff::diff`] of two versions into a [`diff::VersionDiff`] (JSON, text, Markdown) |
-//! | [`colmap`], [`build`], [`synth`], [`procedural`] | the producing side: COLMAP I/O and ETH metrics ([`colmap::recon_metrics`]), ConstructPatchDataset, synthetic faces |
+//! | [`colmap`], [`build`], [`synth`], [`procedural`] | the producing side: COLMAP I/O and ETH metrics ([`colmap::recon_metrics`]), ConstructPatchDataset ([`build::version::build_version`]; across machines: [`build::units`] and the reducer [`build::version::commit_version`]), synthetic faces |
 //! | [`dmce`] | the Data-Model Co-Evolution loop: [`dmce::metrics_table`], [`dmce::select`] |
 //!
-//! The on-disk format is specified normatively in `SPEC.md` (format `porepatch/2`: byte-exact
+//! The on-disk format is specified normatively in `SPEC.md` (format `porepatch/2`, 2.1 and 2.2
+//! with `local-labels` shards, whose bytes depend on their subject alone: byte-exact
 //! shards, canonical Parquet tables and RFC 8785 manifests, so every writer produces the same
 //! version id for the same content).
 

@@ -12,7 +12,8 @@ use porepatch::convert::ubc::bmp::{decode_sheet, encode_sheet};
 use porepatch::convert::ubc::{export_ubc, import_ubc, ExportOptions, ImportOptions};
 use porepatch::eval::distances::{parse_csv, parse_npy};
 use porepatch::format::jcs::to_canonical;
-use porepatch::format::shard::decode_shard;
+use porepatch::format::manifest::LabelLayout;
+use porepatch::format::shard::{decode_shard, ShardPlace};
 use porepatch::format::tables::decode_table;
 use porepatch::format::{Manifest, TableKind};
 use porepatch::{Dataset, Encoding, Error, NoProgress, PairSource, Store};
@@ -125,7 +126,12 @@ fn shard_err(
 ) -> Error {
     let mut b = f.shard.clone();
     edit(&mut b);
-    decode_shard("catalogue", bytes::Bytes::from(b), rows, first, labels).unwrap_err()
+    decode_shard(
+        "catalogue",
+        bytes::Bytes::from(b),
+        ShardPlace::new(rows, first, labels, LabelLayout::Dataset),
+    )
+    .unwrap_err()
 }
 
 fn sheet() -> Vec<u8> {

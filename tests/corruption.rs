@@ -7,7 +7,8 @@ use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::path::PathBuf;
 
 use common::{expected, flip_byte, hand_made, options, temp_store, write_version};
-use porepatch::format::shard::decode_shard;
+use porepatch::format::manifest::LabelLayout;
+use porepatch::format::shard::{decode_shard, ShardPlace};
 use porepatch::format::{ObjectId, PairRow, PATCH_BYTES};
 use porepatch::store::Problem;
 use porepatch::{
@@ -257,9 +258,7 @@ fn flipped_shard_metadata_gives_invalid_shard_never_a_panic() {
         decode_shard(
             &s.id.to_hex(),
             bytes::Bytes::copy_from_slice(bytes),
-            s.rows,
-            s.first_label,
-            s.labels,
+            ShardPlace::of(s, LabelLayout::Dataset),
         )
     };
     decode(&good).expect("the undamaged shard decodes");

@@ -17,7 +17,8 @@ use porepatch::build::subjects::read_subjects;
 use porepatch::convert::ubc::bmp::{decode_sheet, encode_sheet};
 use porepatch::convert::ubc::{export_ubc, import_ubc, ExportOptions, ImportOptions};
 use porepatch::eval::distances::{parse_csv, parse_npy};
-use porepatch::format::shard::decode_shard;
+use porepatch::format::manifest::LabelLayout;
+use porepatch::format::shard::{decode_shard, ShardPlace};
 use porepatch::format::tables::decode_table;
 use porepatch::format::{Manifest, TableKind};
 use porepatch::{Dataset, Encoding, Error, NoProgress, PairSource, Store};
@@ -146,8 +147,19 @@ fn shards_never_panic() {
             2 => labels = labels.wrapping_sub(1),
             _ => {}
         }
+        // Both layouts read the same bytes (a Dataset-layout shard read as local-labels is
+        // refused unless it starts at label 0): neither may panic.
+        let layout = if rng.below(2) == 0 {
+            LabelLayout::Dataset
+        } else {
+            LabelLayout::Local
+        };
         no_panic("shard", it, || {
-            match decode_shard("fuzzed", bytes::Bytes::from(bytes), rows, first, labels) {
+            match decode_shard(
+                "fuzzed",
+                bytes::Bytes::from(bytes),
+                ShardPlace::new(rows, first, labels, layout),
+            ) {
                 Ok(c) => {
                     accepted += 1;
                     for r in 0..c.len() {

@@ -5,6 +5,8 @@ mod common;
 
 use common::{hand_made, temp_store, tree, write_ref};
 use porepatch::convert::ubc::{export_ubc, ExportOptions, IMPORT_BUILDER};
+use porepatch::format::manifest::LabelLayout;
+use porepatch::format::shard::ShardPlace;
 use porepatch::format::{ObjectKind, TableKind};
 use porepatch::store::Problem;
 use porepatch::{Dataset, Encoding, Error, NoProgress, PairSource, RefExpect, Store};
@@ -229,9 +231,17 @@ fn decode_shard_refuses_label_ranges_past_u32() {
     let id = porepatch::ObjectId::parse(shard["id"].as_str().unwrap()).unwrap();
     let bytes = std::fs::read(store.object_path(&id)).unwrap();
     let rows = shard["rows"].as_u64().unwrap();
-    for (first, labels) in [(u64::MAX, 2), (u64::from(u32::MAX), 2), (1, u64::MAX)] {
+    let cases = [(u64::MAX, 2), (u64::from(u32::MAX), 2), (1, u64::MAX)];
+    for ((first, labels), layout) in cases
+        .into_iter()
+        .flat_map(|c| [(c, LabelLayout::Dataset), (c, LabelLayout::Local)])
+    {
         let buffer = bytes::Bytes::from(bytes.clone());
-        match porepatch::format::shard::decode_shard("s", buffer, rows, first, labels) {
+        match porepatch::format::shard::decode_shard(
+            "s",
+            buffer,
+            ShardPlace::new(rows, first, labels, layout),
+        ) {
             Err(Error::InvalidShard { reason, .. }) => {
                 assert!(reason.contains("label"), "{reason}")
             }

@@ -7,6 +7,8 @@ pub mod extract;
 pub mod image;
 pub mod pipeline;
 pub mod psift;
+pub mod record;
 pub mod subjects;
 pub mod timing;
+pub mod units;
 pub mod version;

@@ -1,29 +1,28 @@
-//! `porepatch build`: run the pipeline over a subject list and commit one version, reusing
-//! cached subject results so an interrupted or repeated build does not recompute.
+//! `porepatch build`: run the pipeline over a subject list and commit one version.
 //!
-//! The cache lives in `<store>/build-cache/<key>.subject`, keyed by the BLAKE3 of the builder
-//! version, the pipeline options, the subject's list entry and the hashes of every input file
-//! (model, dense cloud, visibility, depth maps, images, keypoints). Entries are written atomically
-//! (temp + rename) and a damaged entry is a cache miss, never an error.
+//! A build is its units ([`super::units`]) followed by the commit: [`build_version`] runs every
+//! subject in this process, [`commit_version`] is the reducer of a build whose units ran
+//! elsewhere. Both assemble the version from the same per-subject parts, so they give the same
+//! version id. Results are kept as records in the store (`build-cache/<key>.result`, keyed by
+//! the BLAKE3 of the builder version, the options, the subject's list entry and the hashes of
+//! every input file), so an interrupted or repeated build does not recompute; a damaged record
+//! is a miss, never an error.
 
 use std::collections::BTreeMap;
-use std::fs;
-use std::io::Write;
-use std::path::{Path, PathBuf};
 
-use serde::{Deserialize, Serialize};
+use rayon::prelude::*;
+use serde::Serialize;
 
-use super::pipeline::{build_subject, is_input_defect, locate, PipelineOptions, SubjectOutcome};
+use super::pipeline::PipelineOptions;
 use super::subjects::SubjectSpec;
-use super::timing::{Stage, Timings};
+use super::timing::Timings;
+use super::units::{result_key, run_unit, stored_result, Unit, Unusable};
 use crate::error::{Error, Result};
-use crate::format::manifest::{Builder, Generator, Provenance, Source};
-use crate::format::{CameraRow, Split, VersionId, PATCH_BYTES, PATCH_SIZE};
+use crate::format::manifest::{Builder, Generator, LabelLayout, Provenance, Source};
+use crate::format::{VersionId, PATCH_SIZE};
 use crate::progress::Progress;
 use crate::store::{RefExpect, Store};
-use crate::writer::{
-    CommitOptions, PairSource, PatchInput, PointInput, SubjectInput, VersionWriter,
-};
+use crate::writer::{assemble_version, CommitOptions, PairSource, SubjectPart};
 
 /// Everything a build records besides the per-subject pipeline options.
 #[derive(Clone, Debug)]
@@ -46,7 +45,7 @@ pub struct BuildOptions {
     pub pair_seed: u64,
     /// Shard size cap in bytes.
     pub shard_bytes: u64,
-    /// Use and fill the subject cache.
+    /// Use and fill the subject result records (the build cache).
     pub use_cache: bool,
     /// Creation time (RFC 3339); `None` = `SOURCE_DATE_EPOCH` or now.
     pub created: Option<String>,
@@ -86,7 +85,7 @@ pub struct BuildReport {
     pub version: VersionId,
     /// Subjects computed in this run.
     pub computed: usize,
-    /// Subjects taken from the cache.
+    /// Subjects taken from stored results.
     pub cached: usize,
     /// Subjects recorded as failed, with reasons.
     pub failed: Vec<(String, String)>,
@@ -96,8 +95,16 @@ pub struct BuildReport {
     pub timings: Timings,
 }
 
-/// Builds every subject of `specs` and commits the version to ref `ref_name` (compare-and-swap
-/// with `expect`).
+fn check_options(options: &BuildOptions) -> Result<()> {
+    let t = options.pipeline.anchor_threshold_px;
+    if t.is_nan() || t <= 0.0 {
+        return Err(Error::input("anchor threshold", t, "must be > 0 pixels"));
+    }
+    Ok(())
+}
+
+/// Builds every subject of `specs` in this process and commits the version to ref `ref_name`
+/// (compare-and-swap with `expect`): unit 0 of 1, then the commit.
 pub fn build_version(
     store: &Store,
     specs: &[SubjectSpec],
@@ -106,62 +113,141 @@ pub fn build_version(
     expect: RefExpect,
     progress: &dyn Progress,
 ) -> Result<BuildReport> {
-    if options.pipeline.anchor_threshold_px.is_nan() || options.pipeline.anchor_threshold_px <= 0.0
-    {
-        return Err(Error::input(
-            "anchor threshold",
-            options.pipeline.anchor_threshold_px,
-            "must be > 0 pixels",
-        ));
-    }
-    let timings = Timings::default();
-    let cache_dir = store.root().join("build-cache");
-    let mut writer = VersionWriter::new(store)?.with_shard_bytes(options.shard_bytes);
-    let mut report = BuildReport {
-        version: VersionId::of(b""),
-        computed: 0,
-        cached: 0,
-        failed: Vec::new(),
-        patches: 0,
-        timings: Timings::default(),
-    };
-    progress.stage("build subjects", specs.len() as u64);
-    for spec in specs {
-        // Hashing the inputs is only worth it when the cache is used.
-        let key = if options.use_cache {
-            Some(timings.time(Stage::Cache, || cache_key(spec, &options.pipeline))?)
-        } else {
-            None
-        };
-        let cached = key
-            .as_ref()
-            .and_then(|k| timings.time(Stage::Cache, || read_cache(&cache_dir, k)));
-        let outcome = match cached {
-            Some(outcome) => {
-                report.cached += 1;
-                outcome
+    check_options(options)?;
+    crate::store::check_ref_name(ref_name)?;
+    // Held from the first shard to the ref, so a local `gc` cannot remove shards in between.
+    let _lock = store.lock_shared()?;
+    let unit = run_unit(
+        store,
+        specs,
+        &options.pipeline,
+        options.shard_bytes,
+        Unit::ALL,
+        options.use_cache,
+        progress,
+    )?;
+    let version = commit_parts(store, specs, unit.parts, options, ref_name, expect)?;
+    Ok(BuildReport {
+        version,
+        computed: unit.computed,
+        cached: unit.reused,
+        failed: unit.failed,
+        patches: unit.patches,
+        timings: unit.timings,
+    })
+}
+
+/// Runs unit `unit` of a build (see [`super::units`]); commits nothing.
+pub fn build_unit(
+    store: &Store,
+    specs: &[SubjectSpec],
+    options: &BuildOptions,
+    unit: Unit,
+    progress: &dyn Progress,
+) -> Result<super::units::UnitReport> {
+    check_options(options)?;
+    let _lock = store.lock_shared()?;
+    run_unit(
+        store,
+        specs,
+        &options.pipeline,
+        options.shard_bytes,
+        unit,
+        true,
+        progress,
+    )
+}
+
+/// What the reducer did.
+#[derive(Debug, Serialize)]
+pub struct CommitReport {
+    /// The committed version.
+    pub version: VersionId,
+    /// Subjects assembled.
+    pub subjects: usize,
+    /// Failed subjects among them.
+    pub failed: usize,
+    /// Record bytes read (the reducer reads no shard).
+    pub record_bytes: u64,
+    /// The sum of the units' recorded build times, seconds.
+    pub unit_seconds: f64,
+}
+
+/// The reducer: checks that every subject of `specs` has a valid result for the current inputs
+/// and options, then assembles and commits the version exactly as [`build_version`] would and
+/// moves `ref_name` (compare-and-swap with `expect`). Subjects without one make it fail with
+/// [`Error::Incomplete`], naming them. Waits for nothing and reads no pixel.
+pub fn commit_version(
+    store: &Store,
+    specs: &[SubjectSpec],
+    options: &BuildOptions,
+    ref_name: &str,
+    expect: RefExpect,
+    progress: &dyn Progress,
+) -> Result<CommitReport> {
+    check_options(options)?;
+    crate::store::check_ref_name(ref_name)?;
+    let _lock = store.lock_shared()?;
+    progress.stage("read results", specs.len() as u64);
+    // Keys hash every input file and records may be remote: subjects in parallel, in order.
+    let results: Vec<_> = specs
+        .par_iter()
+        .map(|spec| {
+            let key = result_key(spec, &options.pipeline, options.shard_bytes)?;
+            let result = stored_result(store, spec, &key)?;
+            progress.advance(1);
+            Ok((spec, result))
+        })
+        .collect::<Result<_>>()?;
+    let mut parts = Vec::with_capacity(specs.len());
+    let mut missing = Vec::new();
+    let (mut record_bytes, mut unit_seconds) = (0u64, 0.0);
+    for (spec, result) in results {
+        match result {
+            Ok((decoded, bytes)) => {
+                record_bytes += bytes;
+                unit_seconds += decoded.seconds;
+                parts.push(decoded.part);
             }
-            None => {
-                let outcome = build_subject(spec, &options.pipeline, &timings)?;
-                if let Some(k) = &key {
-                    timings.time(Stage::Cache, || write_cache(&cache_dir, k, &outcome))?;
-                }
-                report.computed += 1;
-                outcome
-            }
-        };
-        match outcome {
-            SubjectOutcome::Ok(subject) => {
-                report.patches += subject.patches.len() as u64;
-                timings.time(Stage::Write, || writer.add_subject(*subject))?;
-            }
-            SubjectOutcome::Failed(reason) => {
-                writer.add_failed(&spec.id, spec.split, &reason)?;
-                report.failed.push((spec.id.clone(), reason));
-            }
+            Err(why) => missing.push((spec.id.clone(), describe(&why))),
         }
-        progress.advance(1);
     }
+    if !missing.is_empty() {
+        missing.sort();
+        return Err(Error::Incomplete {
+            store: store.origin(),
+            missing,
+        });
+    }
+    let failed = parts.iter().filter(|p| p.failure.is_some()).count();
+    let subjects = parts.len();
+    let version = commit_parts(store, specs, parts, options, ref_name, expect)?;
+    Ok(CommitReport {
+        version,
+        subjects,
+        failed,
+        record_bytes,
+        unit_seconds,
+    })
+}
+
+fn describe(why: &Unusable) -> String {
+    match why {
+        Unusable::Missing => "no result for the current inputs and options".into(),
+        Unusable::Damaged(reason) => format!("damaged result record: {reason}"),
+        Unusable::ShardAbsent(id) => format!("its shard {id} is not in the store"),
+    }
+}
+
+/// Assembles the parts into a version and moves the ref.
+fn commit_parts(
+    store: &Store,
+    specs: &[SubjectSpec],
+    parts: Vec<SubjectPart>,
+    options: &BuildOptions,
+    ref_name: &str,
+    expect: RefExpect,
+) -> Result<VersionId> {
     let commit = CommitOptions {
         dataset: options.dataset.clone(),
         label: options.label.clone(),
@@ -176,17 +262,14 @@ pub fn build_version(
         },
         created: options.created.clone(),
     };
-    let version = timings.time(Stage::Write, || {
-        writer.commit_to_ref(commit, ref_name, expect, progress)
-    })?;
-    report.version = version;
-    report.timings = timings;
-    Ok(report)
+    let version = assemble_version(store, parts, LabelLayout::Local, commit)?;
+    store.set_ref(ref_name, &version, expect)?;
+    Ok(version)
 }
 
 /// An option as JSON, through serde's text form: an `f32` is recorded as the number its
 /// shortest decimal names (`0.01`), not as the `f64` widening of its bits (`0.00999999977…`).
-fn json_value(value: &impl Serialize) -> serde_json::Value {
+pub(crate) fn json_value(value: &impl Serialize) -> serde_json::Value {
     serde_json::to_string(value)
         .ok()
         .and_then(|text| serde_json::from_str(&text).ok())
@@ -236,146 +319,4 @@ fn provenance(options: &BuildOptions, subjects_with_keypoint_files: usize) -> Pr
             options: opts,
         },
     }
-}
-
-/// The cache key of a subject: builder version, options, list entry and input file hashes.
-fn cache_key(spec: &SubjectSpec, options: &PipelineOptions) -> Result<String> {
-    let mut h = blake3::Hasher::new();
-    h.update(concat!("porepatch-build-cache/2 ", env!("CARGO_PKG_VERSION"), "\n").as_bytes());
-    let entry = serde_json::json!({
-        "options": json_value(options),
-        "id": spec.id,
-        "frontal": spec.frontal,
-        "split": spec.split,
-    });
-    h.update(entry.to_string().as_bytes());
-    let mut files: Vec<PathBuf> = Vec::new();
-    if let Some(k) = &spec.keypoints {
-        files.push(k.clone());
-    }
-    if let Ok(layout) = locate(&spec.workspace) {
-        files.extend(list_files(&layout.model));
-        files.push(layout.ply.clone());
-        files.extend(layout.vis.clone());
-        if let Some(d) = &layout.depth_maps {
-            files.extend(list_files(d));
-        }
-        files.extend(list_files(&layout.images));
-    }
-    for f in files {
-        h.update(f.to_string_lossy().as_bytes());
-        match hash_input_file(&f) {
-            Ok(hash) => h.update(&hash),
-            // A missing or malformed input is part of the key too: the subject fails the same
-            // way again until the file is fixed, and a fixed file gives a new key.
-            Err(e) if is_input_defect(&e) => h.update(b"<missing>"),
-            // A read that failed for another reason must not produce a key at all.
-            Err(e) => return Err(Error::io(&f, e)),
-        };
-    }
-    Ok(h.finalize().to_hex().to_string())
-}
-
-/// BLAKE3 of a workspace file by plain reads: the user's files may still be changing, and a
-/// memory map of a file that shrinks under it would be a SIGBUS, not an error.
-fn hash_input_file(path: &Path) -> std::io::Result<[u8; 32]> {
-    let mut hasher = blake3::Hasher::new();
-    hasher.update_reader(fs::File::open(path)?)?;
-    Ok(*hasher.finalize().as_bytes())
-}
-
-fn list_files(dir: &Path) -> Vec<PathBuf> {
-    let mut out: Vec<PathBuf> = fs::read_dir(dir)
-        .map(|d| {
-            d.filter_map(|e| e.ok())
-                .map(|e| e.path())
-                .filter(|p| p.is_file())
-                .collect()
-        })
-        .unwrap_or_default();
-    out.sort();
-    out
-}
-
-const CACHE_MAGIC: &[u8; 8] = b"PPSUBJ1\n";
-
-#[derive(Serialize, Deserialize)]
-struct CachedSubject {
-    failed: Option<String>,
-    id: String,
-    split: Option<Split>,
-    cameras: Vec<CameraRow>,
-    points: Vec<PointInput>,
-    patches: Vec<PatchInput>,
-}
-
-fn write_cache(dir: &Path, key: &str, outcome: &SubjectOutcome) -> Result<()> {
-    let (header, pixels): (CachedSubject, &[u8]) = match outcome {
-        SubjectOutcome::Ok(s) => (
-            CachedSubject {
-                failed: None,
-                id: s.id.clone(),
-                split: s.split,
-                cameras: s.cameras.clone(),
-                points: s.points.clone(),
-                patches: s.patches.clone(),
-            },
-            &s.pixels,
-        ),
-        SubjectOutcome::Failed(reason) => (
-            CachedSubject {
-                failed: Some(reason.clone()),
-                id: String::new(),
-                split: None,
-                cameras: vec![],
-                points: vec![],
-                patches: vec![],
-            },
-            &[],
-        ),
-    };
-    let json = serde_json::to_vec(&header)
-        .map_err(|e| Error::input("build cache entry", key, e.to_string()))?;
-    fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
-    let temp = crate::store::temp_path(dir, "tmp");
-    let target = dir.join(format!("{key}.subject"));
-    let result = (|| {
-        let mut f = crate::store::create_file(&temp)?;
-        let io = |e| Error::io(&temp, e);
-        f.write_all(CACHE_MAGIC).map_err(io)?;
-        f.write_all(&(json.len() as u64).to_le_bytes())
-            .map_err(io)?;
-        f.write_all(&json).map_err(io)?;
-        f.write_all(pixels).map_err(io)?;
-        f.sync_all().map_err(io)?;
-        fs::rename(&temp, &target).map_err(|e| Error::io(&target, e))
-    })();
-    if result.is_err() {
-        let _ = fs::remove_file(&temp);
-    }
-    result
-}
-
-/// A cached outcome, or `None` on a miss or any damage (then the subject is recomputed).
-fn read_cache(dir: &Path, key: &str) -> Option<SubjectOutcome> {
-    let bytes = fs::read(dir.join(format!("{key}.subject"))).ok()?;
-    let rest = bytes.strip_prefix(CACHE_MAGIC)?;
-    let len = u64::from_le_bytes(rest.get(..8)?.try_into().ok()?) as usize;
-    let json = rest.get(8..8usize.checked_add(len)?)?;
-    let pixels = rest.get(8 + len..)?;
-    let header: CachedSubject = serde_json::from_slice(json).ok()?;
-    if let Some(reason) = header.failed {
-        return Some(SubjectOutcome::Failed(reason));
-    }
-    if pixels.len() != header.patches.len() * PATCH_BYTES {
-        return None;
-    }
-    Some(SubjectOutcome::Ok(Box::new(SubjectInput {
-        id: header.id,
-        split: header.split,
-        cameras: header.cameras,
-        points: header.points,
-        patches: header.patches,
-        pixels: pixels.to_vec(),
-    })))
 }

@@ -28,7 +28,7 @@ pub struct DeriveOptions {
 }
 
 /// Commits a version equal to `base` plus `table:pairs_hard` = `pairs`, with `base` as its only
-/// parent and format `porepatch/2.1`. `store` must be the store `base` was opened from (the
+/// parent and format `porepatch/2.1` (or the base's, when later). `store` must be the store `base` was opened from (the
 /// new manifest references its objects). Every pair is checked: both patches in range and
 /// `is_match` equal to label equality.
 pub fn derive_with_hard_pairs(
@@ -69,7 +69,10 @@ pub fn derive_with_hard_pairs(
     let bytes = encode_pairs(TableKind::PairsHard, pairs)?;
     let object = store.put(ObjectKind::Table(TableKind::PairsHard), &bytes)?;
     let mut manifest = base.manifest().clone();
-    manifest.format = FORMAT_2_1.to_string();
+    // 2.1 for the new member, unless the base already needs a later minor (local-labels: 2.2).
+    if manifest.format_minor() < 1 {
+        manifest.format = FORMAT_2_1.to_string();
+    }
     manifest.parents = vec![base.id()];
     manifest.created = created_now()?;
     // The tool that wrote this version; the base's builder options are kept below.

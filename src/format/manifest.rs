@@ -13,11 +13,16 @@ use crate::error::{Error, Result};
 pub const FORMAT: &str = "porepatch/2";
 /// The format string of versions that use a 2.1 member (`tables.pairs_hard`).
 pub const FORMAT_2_1: &str = "porepatch/2.1";
+/// The format string of versions that require a 2.2 feature ([`LOCAL_LABELS`]).
+pub const FORMAT_2_2: &str = "porepatch/2.2";
+/// Required feature of format 2.2: the `label` column of every shard holds labels relative to
+/// the shard's `first_label` (SPEC.md §3.1), so a shard's bytes depend on its subject alone.
+pub const LOCAL_LABELS: &str = "local-labels";
 /// The major format version this reader understands.
 pub const FORMAT_MAJOR: u32 = 2;
 /// Required features this reader implements. A manifest listing any other required feature is
-/// refused (SPEC.md §5.2). Format 2.0 defines none.
-pub const KNOWN_FEATURES: &[&str] = &[];
+/// refused (SPEC.md §5.2). Format 2.2 defines [`LOCAL_LABELS`].
+pub const KNOWN_FEATURES: &[&str] = &[LOCAL_LABELS];
 /// The patch side length, in pixels, fixed by format 2.
 pub const PATCH_SIZE: usize = 64;
 /// Bytes per patch (64 × 64 u8, row-major).
@@ -218,7 +223,30 @@ pub struct Stats {
     pub patches_holdout: u64,
 }
 
+/// What a shard's `label` column holds (SPEC.md §3.1).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum LabelLayout {
+    /// Dataset-wide labels (formats 2.0 and 2.1).
+    Dataset,
+    /// Labels relative to the shard's `first_label` (required feature `local-labels`, 2.2).
+    Local,
+}
+
 impl Manifest {
+    /// How this version's shards store labels.
+    pub fn label_layout(&self) -> LabelLayout {
+        if self.required_features.iter().any(|f| f == LOCAL_LABELS) {
+            LabelLayout::Local
+        } else {
+            LabelLayout::Dataset
+        }
+    }
+
+    /// The minor format version (0 for `porepatch/2`).
+    pub fn format_minor(&self) -> u32 {
+        parse_format(&self.format).map_or(0, |(_, minor)| minor)
+    }
+
     /// Every object the manifest references (tables first, then shards), excluding itself.
     pub fn objects(&self) -> Vec<ObjectRef> {
         let tables = self.tables.present().map(|(_, t)| ObjectRef {
@@ -324,6 +352,18 @@ impl Manifest {
             return Err(bad(format!(
                 "tables.pairs_hard is a format 2.1 member, but format = {:?}: a version with it must say {FORMAT_2_1:?} (SPEC.md §5.3)",
                 self.format
+            )));
+        }
+        if self.label_layout() == LabelLayout::Local && self.format_minor() < 2 {
+            return Err(bad(format!(
+                "required feature {LOCAL_LABELS:?} is defined by format 2.2, but format = {:?}: a version with it must say {FORMAT_2_2:?} (SPEC.md §5.3)",
+                self.format
+            )));
+        }
+        if let Some(f) = self.required_features.windows(2).find(|w| w[0] >= w[1]) {
+            return Err(bad(format!(
+                "required_features {:?} then {:?}: must be sorted and unique (SPEC.md §5.3)",
+                f[0], f[1]
             )));
         }
         let pair_rows = self.tables.pairs.rows;

@@ -12,7 +12,7 @@ use std::sync::OnceLock;
 
 use bytes::Bytes;
 
-use super::manifest::PATCH_BYTES;
+use super::manifest::{LabelLayout, PATCH_BYTES};
 use crate::error::{Error, Result};
 
 /// Where a patch was cut from and which 3D point it shows.
@@ -171,6 +171,8 @@ pub struct ShardColumns {
     data: Bytes,
     rows: usize,
     starts: [usize; 6],
+    /// Added to the stored label: the shard's `first_label` under [`LabelLayout::Local`], else 0.
+    label_base: u32,
 }
 
 impl ShardColumns {
@@ -191,9 +193,17 @@ impl ShardColumns {
         self.data[at..at + N].try_into().expect("N bytes")
     }
 
-    /// The label of row `row` (caller checks `row < len`).
+    /// The dataset-wide label of row `row` (caller checks `row < len`), whatever the layout.
     #[inline]
     pub fn label(&self, row: usize) -> u32 {
+        // `decode_shard` checked stored + base stays below first_label + labels <= 2^32; wrapping
+        // only keeps a debug build from panicking on a check still in progress.
+        self.stored_label(row).wrapping_add(self.label_base)
+    }
+
+    /// The label as stored in the shard's `label` column (caller checks `row < len`).
+    #[inline]
+    fn stored_label(&self, row: usize) -> u32 {
         u32::from_le_bytes(self.field(0, row))
     }
 
@@ -224,16 +234,53 @@ impl ShardColumns {
     }
 }
 
+/// Where a shard sits in its version: what the manifest says about it (SPEC.md §3.3).
+#[derive(Clone, Copy, Debug)]
+pub struct ShardPlace {
+    /// `rows` of the manifest entry.
+    pub rows: u64,
+    /// `first_label` of the manifest entry.
+    pub first_label: u64,
+    /// `labels` of the manifest entry.
+    pub labels: u64,
+    /// How the version stores labels.
+    pub layout: LabelLayout,
+}
+
+impl ShardPlace {
+    /// A shard of `rows` rows holding labels `first_label .. first_label + labels` of a version
+    /// whose shards store labels by `layout`.
+    pub fn new(rows: u64, first_label: u64, labels: u64, layout: LabelLayout) -> ShardPlace {
+        ShardPlace {
+            rows,
+            first_label,
+            labels,
+            layout,
+        }
+    }
+
+    /// The place of manifest entry `shard` in a version of `layout`.
+    pub fn of(shard: &crate::format::manifest::ShardRef, layout: LabelLayout) -> ShardPlace {
+        ShardPlace {
+            rows: shard.rows,
+            first_label: shard.first_label,
+            labels: shard.labels,
+            layout,
+        }
+    }
+}
+
 /// Decodes and checks a shard held in `data` (SPEC.md §3.3): the size and every metadata byte
-/// are those of the template for `expected_rows` rows, padding is zero, and the rows hold labels
-/// in `first_label .. first_label + labels` in (label, image_id) order with finite centres.
-pub fn decode_shard(
-    id: &str,
-    data: Bytes,
-    expected_rows: u64,
-    first_label: u64,
-    labels: u64,
-) -> Result<ShardColumns> {
+/// are those of the template for `place.rows` rows, padding is zero, and the rows hold labels
+/// in `first_label .. first_label + labels` (stored as `0 .. labels` under
+/// [`LabelLayout::Local`]) in (label, image_id) order with finite centres.
+pub fn decode_shard(id: &str, data: Bytes, place: ShardPlace) -> Result<ShardColumns> {
+    let ShardPlace {
+        rows: expected_rows,
+        first_label,
+        labels,
+        layout: label_layout,
+    } = place;
     let bad = |reason: String| Error::InvalidShard {
         id: id.to_string(),
         path: None,
@@ -275,31 +322,54 @@ pub fn decode_shard(
             )));
         }
     }
-    let columns = ShardColumns { data, rows, starts };
-    check_rows(&columns, first_label, labels).map_err(bad)?;
-    Ok(columns)
-}
-
-fn check_rows(c: &ShardColumns, first_label: u64, labels: u64) -> std::result::Result<(), String> {
-    let end_label = first_label
+    first_label
         .checked_add(labels)
         .filter(|&e| e <= u64::from(u32::MAX) + 1)
         .ok_or_else(|| {
-            format!(
+            bad(format!(
                 "first_label {first_label} + labels {labels}: beyond the u32 labels of format 2"
-            )
+            ))
         })?;
+    let (label_base, stored_from) = match label_layout {
+        // Invariant: first_label < end_label <= 2^32 here (labels >= 1 is the manifest's rule;
+        // with labels = 0 no row can pass the range check below).
+        LabelLayout::Local => (u32::try_from(first_label).unwrap_or(u32::MAX), 0),
+        LabelLayout::Dataset => (0, first_label),
+    };
+    let columns = ShardColumns {
+        data,
+        rows,
+        starts,
+        label_base,
+    };
+    check_rows(&columns, stored_from, labels, label_layout).map_err(bad)?;
+    Ok(columns)
+}
+
+/// Checks the rows: stored labels in `stored_from .. stored_from + labels` (`stored_from +
+/// labels` <= 2^32, checked by the caller), sorted, exactly `labels` distinct, finite centres.
+fn check_rows(
+    c: &ShardColumns,
+    stored_from: u64,
+    labels: u64,
+    layout: LabelLayout,
+) -> std::result::Result<(), String> {
+    let stored_end = stored_from + labels;
+    let which = match layout {
+        LabelLayout::Local => " (stored relative to first_label: local-labels)",
+        LabelLayout::Dataset => "",
+    };
     let mut previous: Option<(u32, u32)> = None;
     let mut distinct = 0u64;
     for row in 0..c.len() {
         let meta = c.meta_of(row);
-        let key = (meta.label, meta.image_id);
-        let label = u64::from(key.0);
-        if label < first_label || label >= end_label {
+        let stored = u64::from(c.stored_label(row));
+        if stored < stored_from || stored >= stored_end {
             return Err(format!(
-                "row {row}: label {label} outside the manifest's range {first_label}..{end_label}"
+                "row {row}: label {stored}{which} outside the manifest's range {stored_from}..{stored_end}"
             ));
         }
+        let key = (meta.label, meta.image_id);
         match previous {
             Some(p) if key < p => {
                 return Err(format!(

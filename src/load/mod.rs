@@ -19,7 +19,7 @@ pub use view::View;
 
 use crate::error::{Error, Result};
 use crate::format::manifest::{Manifest, ObjectRef};
-use crate::format::shard::{decode_shard, ShardColumns};
+use crate::format::shard::{decode_shard, ShardColumns, ShardPlace};
 use crate::format::tables::{decode_table, TableData};
 use crate::format::{
     CameraRow, ObjectKind, PairRow, PatchMeta, PointRow, Split, SubjectRow, SubjectStatus,
@@ -331,15 +331,15 @@ impl Dataset {
                 (buffer, path)
             }
         };
-        let columns = decode_shard(&r.id.to_hex(), buffer, r.rows, r.first_label, r.labels)
-            .map_err(|e| match e {
-                Error::InvalidShard { id, reason, .. } => Error::InvalidShard {
-                    id,
-                    path: Some(path.clone()),
-                    reason,
-                },
-                other => other,
-            })?;
+        let place = ShardPlace::of(r, self.manifest.label_layout());
+        let columns = decode_shard(&r.id.to_hex(), buffer, place).map_err(|e| match e {
+            Error::InvalidShard { id, reason, .. } => Error::InvalidShard {
+                id,
+                path: Some(path.clone()),
+                reason,
+            },
+            other => other,
+        })?;
         // Rows must agree with the CSR built from the points table.
         let base = self.shard_starts[s] as usize;
         for row in 0..columns.len() {

@@ -10,7 +10,7 @@ use std::collections::HashMap;
 
 use super::{Dataset, OpenOptions};
 use crate::error::{Error, Result};
-use crate::format::shard::{decode_shard, shard_size, ShardColumns};
+use crate::format::shard::{decode_shard, shard_size, ShardColumns, ShardPlace};
 use crate::format::{CameraRow, ObjectKind, PointRow};
 use crate::progress::Progress;
 use crate::store::{Encoding, Problem, Store, VerifyReport};
@@ -62,13 +62,8 @@ fn check_version(store: &Store, id: &str) -> Result<()> {
             // fill memory before decode_shard would refuse the size.
             let limit = shard_size(r.rows).unwrap_or(0);
             let bytes = store.get(&r.id, ObjectKind::Shard, Some(r.raw_size), limit)?;
-            decoded = decode_shard(
-                &r.id.to_hex(),
-                bytes.into(),
-                r.rows,
-                r.first_label,
-                r.labels,
-            )?;
+            let place = ShardPlace::of(r, ds.manifest().label_layout());
+            decoded = decode_shard(&r.id.to_hex(), bytes.into(), place)?;
             &decoded
         };
         check_shard_rows(&ds, s, columns, &points, &images)?;

@@ -26,6 +26,7 @@ mod fsutil;
 mod gc;
 mod location;
 mod reach;
+mod records;
 mod refs;
 mod remote;
 mod remote_maint;

@@ -119,7 +119,7 @@ impl Store {
         r.remote.list(prefix)
     }
 
-    fn writable(&self, r: &RemoteParts, op: &'static str) -> Result<()> {
+    pub(super) fn writable(&self, r: &RemoteParts, op: &'static str) -> Result<()> {
         if r.remote.backend.read_only() {
             return Err(Error::Unsupported {
                 store: r.remote.location().into(),

@@ -31,3 +31,12 @@ def require_bin():
 
     if not os.access(BIN, os.X_OK):
         pytest.fail(f"porepatch binary not found at {BIN}: cargo build -p porepatch-cli")
+
+
+def shard_labels(manifest: dict, shard: dict, batch) -> list:
+    """Dataset-wide labels of a shard's rows (SPEC.md §3.1): the `label` column, plus the shard's
+    `first_label` when the version requires `local-labels` (format 2.2)."""
+    stored = batch.column("label").to_pylist()
+    if "local-labels" in manifest.get("required_features", []):
+        return [shard["first_label"] + v for v in stored]
+    return stored

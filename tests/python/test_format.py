@@ -17,7 +17,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from pp_cli import object_path, require_bin, run_cli
+from pp_cli import object_path, require_bin, run_cli, shard_labels
 
 REPO = Path(__file__).resolve().parents[2]
 SCHEMA_DIR = REPO / "schema"
@@ -102,12 +102,12 @@ def shard_tables(store, manifest) -> list:
 
 
 @pytest.fixture(scope="module")
-def patch_labels(shard_tables) -> list:
+def patch_labels(manifest, shard_tables) -> list:
     """Label of every dataset patch: index i is position i of the shards concatenated in
     manifest order (the manifest lists shards in dataset order)."""
     labels = []
-    for batch in shard_tables:
-        labels.extend(batch.column("label").to_pylist())
+    for shard, batch in zip(manifest["shards"], shard_tables):
+        labels.extend(shard_labels(manifest, shard, batch))
     return labels
 
 
@@ -212,7 +212,7 @@ def test_shard_schema_matches_schema_file(shard_tables):
 def test_shard_rows_and_labels_match_manifest(manifest, shard_tables):
     for shard, batch in zip(manifest["shards"], shard_tables):
         assert batch.num_rows == shard["rows"]
-        labels = batch.column("label").to_pylist()
+        labels = shard_labels(manifest, shard, batch)
         lo, hi = shard["first_label"], shard["first_label"] + shard["labels"]
         assert all(lo <= label < hi for label in labels)
         assert len(set(labels)) == shard["labels"]

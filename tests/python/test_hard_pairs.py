@@ -13,6 +13,8 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
+from pp_cli import shard_labels
+
 REPO = Path(__file__).resolve().parents[2]
 BIN = os.environ.get("POREPATCH_BIN", str(REPO / "target" / "debug" / "porepatch"))
 K = 3
@@ -48,7 +50,10 @@ def test_manifest_is_format_1_1_and_valid(mined):
     manifest = json.loads(raw)
     schema = json.loads((REPO / "schema" / "manifest.schema.json").read_text())
     jsonschema.validate(manifest, schema)
-    assert manifest["format"] == "porepatch/2.1"
+    # 2.1 adds pairs_hard; a base that needs 2.2 (local-labels) keeps its later minor.
+    want = "porepatch/2.2" if base["manifest"]["required_features"] else "porepatch/2.1"
+    assert manifest["format"] == want
+    assert manifest["required_features"] == base["manifest"]["required_features"]
     assert manifest["parents"] == [base["version"]]
     assert manifest["shards"] == base["manifest"]["shards"]
     for t in ("subjects", "cameras", "points", "pairs"):
@@ -62,7 +67,7 @@ def labels_and_pixels(store, manifest):
     labels, pixels = [], []
     for s in manifest["shards"]:
         batch = pa.ipc.open_file(pa.BufferReader(obj(store, s["id"]))).get_batch(0)
-        labels.append(batch.column("label").to_numpy())
+        labels.append(np.array(shard_labels(manifest, s, batch), dtype=np.uint32))
         pixels.append(np.frombuffer(batch.column("pixels").buffers()[1], dtype=np.uint8).reshape(-1, 64, 64))
     return np.concatenate(labels), np.concatenate(pixels)
 

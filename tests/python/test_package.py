@@ -16,7 +16,7 @@ import pytest
 
 import porepatch
 
-from pp_cli import object_path, require_bin, run_cli
+from pp_cli import object_path, require_bin, run_cli, shard_labels
 
 REF = "demo"
 
@@ -42,7 +42,7 @@ def ours(store, manifest):
         batch = pa.ipc.open_file(pa.memory_map(str(object_path(store, shard["id"])))).get_batch(0)
         flat = np.frombuffer(batch.column("pixels").buffers()[1], dtype=np.uint8)
         patches.append(flat[: shard["rows"] * 4096].reshape(-1, 64, 64).copy())
-        labels.extend(batch.column("label").to_pylist())
+        labels.extend(shard_labels(manifest, shard, batch))
     return np.concatenate(patches), np.array(labels, dtype=np.uint32)
 
 

@@ -16,7 +16,7 @@ import pytest
 import torchvision  # installed by .ci/run: this is the real client, never skipped
 from PIL import Image
 
-from pp_cli import object_path, run_cli
+from pp_cli import object_path, run_cli, shard_labels
 
 REF = "demo"
 # torchvision's reader calls PIL's deprecated Image.getdata once per patch.
@@ -37,7 +37,7 @@ def ours(store):
         batch = pa.ipc.open_file(pa.memory_map(str(object_path(store, shard["id"])))).get_batch(0)
         flat = np.frombuffer(batch.column("pixels").buffers()[1], dtype=np.uint8)
         patches.append(flat[: shard["rows"] * 4096].reshape(-1, 64, 64))
-        labels.extend(batch.column("label").to_pylist())
+        labels.extend(shard_labels(manifest, shard, batch))
     pairs = pq.read_table(object_path(store, manifest["tables"]["pairs"]["id"])).to_pydict()
     return np.concatenate(patches), np.array(labels), pairs
 

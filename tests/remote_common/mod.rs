@@ -169,6 +169,17 @@ pub fn s3_settings() -> Vec<(String, String)> {
     .collect()
 }
 
+/// The AWS environment variables that point a `porepatch` process at the test S3 server.
+pub fn aws_env() -> Vec<(&'static str, String)> {
+    vec![
+        ("AWS_ENDPOINT_URL", s3_endpoint().to_string()),
+        ("AWS_ALLOW_HTTP", "true".into()),
+        ("AWS_ACCESS_KEY_ID", "testing".into()),
+        ("AWS_SECRET_ACCESS_KEY", "testing".into()),
+        ("AWS_REGION", "us-east-1".into()),
+    ]
+}
+
 /// Store options for the test S3 server with a cache at `cache`.
 pub fn s3_options(cache: &Path) -> StoreOptions {
     s3_settings()

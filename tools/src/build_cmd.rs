@@ -6,8 +6,12 @@ use std::path::{Path, PathBuf};
 use clap::Args;
 use porepatch::build::pipeline::PipelineOptions;
 use porepatch::build::subjects::read_subjects;
+use porepatch::build::subjects::SubjectSpec;
 use porepatch::build::timing::Stage;
-use porepatch::build::version::{build_version, BuildOptions, BuildReport};
+use porepatch::build::units::{plan, Plan, Unit, UnitReport};
+use porepatch::build::version::{
+    build_unit, build_version, commit_version, BuildOptions, BuildReport, CommitReport,
+};
 use porepatch::format::manifest::Generator;
 use porepatch::synth::{generate_workspace, SynthOptions};
 use porepatch::{ObjectId, RefExpect, Result, Store};
@@ -20,12 +24,30 @@ pub struct BuildArgs {
     /// Workspace root holding `subjects.toml` (or pass --subjects).
     #[arg(long)]
     pub workspace: PathBuf,
-    /// Store to write (created if missing).
+    /// Store to write (a directory or a URL; created if missing).
     #[arg(long)]
     pub store: PathBuf,
-    /// Ref to point at the new version.
-    #[arg(long = "ref")]
-    pub reference: String,
+    /// Ref to point at the new version (a whole build, or --commit).
+    #[arg(long = "ref", required_unless_present_any = ["unit", "plan"])]
+    pub reference: Option<String>,
+    /// Build only the subjects of unit I (0-based) of --units N, store their results, and
+    /// commit nothing (a Slurm array task, a Kubernetes Indexed Job pod, a Ray task).
+    #[arg(long, value_name = "I", requires = "units", conflicts_with_all = ["commit", "plan", "no_cache"])]
+    pub unit: Option<usize>,
+    /// Number of units the build is split into (with --unit or --plan; with --commit, names
+    /// the units to re-run when results are missing).
+    #[arg(long, value_name = "N")]
+    pub units: Option<usize>,
+    /// The reducer: commit the version from the units' stored results (exit 5, naming the
+    /// subjects, when any is missing).
+    #[arg(long, conflicts_with_all = ["plan", "no_cache"])]
+    pub commit: bool,
+    /// Print the assignment of subjects to --units N units and which are done; build nothing.
+    #[arg(long, requires = "units")]
+    pub plan: bool,
+    /// Print --plan, --unit or --commit as JSON.
+    #[arg(long)]
+    pub json: bool,
     /// Subject list (default: WORKSPACE/subjects.toml).
     #[arg(long)]
     pub subjects: Option<PathBuf>,
@@ -96,9 +118,8 @@ pub fn hash_weights(path: &Path) -> Result<ObjectId> {
     Ok(ObjectId::of(&bytes))
 }
 
-/// Runs `porepatch build`.
-pub fn run_build(args: &BuildArgs) -> Result<BuildReport> {
-    let store = stores::open_or_create(&args.store)?;
+/// The subject list and options of `porepatch build`.
+fn build_inputs(args: &BuildArgs, store: &Store) -> Result<(Vec<SubjectSpec>, BuildOptions)> {
     let list = args
         .subjects
         .clone()
@@ -112,12 +133,12 @@ pub fn run_build(args: &BuildArgs) -> Result<BuildReport> {
     let trained_on = args
         .trained_on
         .as_deref()
-        .map(|r| resolve(&store, r))
+        .map(|r| resolve(store, r))
         .transpose()?;
     let parents = args
         .parent
         .iter()
-        .map(|r| resolve(&store, r))
+        .map(|r| resolve(store, r))
         .collect::<Result<Vec<_>>>()?;
     let mut pipeline = PipelineOptions {
         anchor_threshold_px: args.anchor_threshold,
@@ -151,14 +172,191 @@ pub fn run_build(args: &BuildArgs) -> Result<BuildReport> {
         use_cache: !args.no_cache,
         ..Default::default()
     };
-    let expect = match &args.expect {
+    Ok((specs, options))
+}
+
+fn expect_of(args: &BuildArgs) -> Result<RefExpect> {
+    Ok(match &args.expect {
         Some(id) => RefExpect::Is(ObjectId::parse(id)?),
         None => RefExpect::Any,
-    };
+    })
+}
+
+/// The ref of a whole build or a commit (clap requires it unless --unit or --plan).
+fn reference(args: &BuildArgs) -> Result<&str> {
+    args.reference.as_deref().ok_or_else(|| {
+        porepatch::Error::input(
+            "--ref",
+            "<absent>",
+            "a build or --commit names the ref to set",
+        )
+    })
+}
+
+/// Runs `porepatch build` (a whole build in this process).
+pub fn run_build(args: &BuildArgs) -> Result<BuildReport> {
+    let store = stores::open_or_create(&args.store)?;
+    let (specs, options) = build_inputs(args, &store)?;
     let bar = Bar::new();
-    let report = build_version(&store, &specs, &options, &args.reference, expect, &bar)?;
+    let report = build_version(
+        &store,
+        &specs,
+        &options,
+        reference(args)?,
+        expect_of(args)?,
+        &bar,
+    )?;
     drop(bar);
     Ok(report)
+}
+
+/// What `porepatch build` did in one of its modes.
+pub enum BuildOutcome {
+    /// A whole build.
+    Built(BuildReport),
+    /// One unit.
+    Unit(Unit, UnitReport),
+    /// The reducer.
+    Committed(CommitReport),
+    /// The plan.
+    Planned(Plan),
+}
+
+/// Runs `porepatch build` in the mode its flags name.
+pub fn run(args: &BuildArgs) -> Result<BuildOutcome> {
+    if !(args.unit.is_some() || args.commit || args.plan) {
+        return run_build(args).map(BuildOutcome::Built);
+    }
+    let store = stores::open_or_create(&args.store)?;
+    let (specs, options) = build_inputs(args, &store)?;
+    if args.plan {
+        // Invariant: clap requires --units with --plan.
+        let units = args.units.unwrap_or(1);
+        let p = plan(
+            &store,
+            &specs,
+            &options.pipeline,
+            options.shard_bytes,
+            units,
+        )?;
+        return Ok(BuildOutcome::Planned(p));
+    }
+    let bar = Bar::new();
+    let outcome = if let Some(index) = args.unit {
+        // Invariant: clap requires --units with --unit.
+        let unit = Unit::new(index, args.units.unwrap_or(0))?;
+        BuildOutcome::Unit(unit, build_unit(&store, &specs, &options, unit, &bar)?)
+    } else {
+        let committed = commit_version(
+            &store,
+            &specs,
+            &options,
+            reference(args)?,
+            expect_of(args)?,
+            &bar,
+        );
+        if let (Err(porepatch::Error::Incomplete { missing, .. }), Some(n)) =
+            (&committed, args.units)
+        {
+            eprint!("{}", rerun_hint(&store, &specs, &options, missing, n)?);
+        }
+        BuildOutcome::Committed(committed?)
+    };
+    drop(bar);
+    Ok(outcome)
+}
+
+/// Which units to re-run for the `missing` subjects of a build split into `n` units.
+fn rerun_hint(
+    store: &Store,
+    specs: &[SubjectSpec],
+    options: &BuildOptions,
+    missing: &[(String, String)],
+    n: usize,
+) -> Result<String> {
+    let p = plan(store, specs, &options.pipeline, options.shard_bytes, n)?;
+    let ids: std::collections::BTreeSet<&str> = missing.iter().map(|(id, _)| id.as_str()).collect();
+    let mut units: Vec<usize> = p
+        .subjects
+        .iter()
+        .filter(|s| ids.contains(s.id.as_str()))
+        .map(|s| s.unit)
+        .collect();
+    units.sort_unstable();
+    units.dedup();
+    let list: Vec<String> = units.iter().map(|u| u.to_string()).collect();
+    Ok(format!(
+        "re-run units {} of {n} (porepatch build ... --unit I --units {n}), then commit again\n",
+        list.join(",")
+    ))
+}
+
+/// The text of a plan: one line per unit.
+pub fn plan_text(p: &Plan) -> String {
+    let mut out = format!(
+        "{} subjects in {} units, {} done; units to run: {}\n",
+        p.subjects.len(),
+        p.units,
+        p.done,
+        if p.units_to_run.is_empty() {
+            "none (commit)".to_string()
+        } else {
+            p.units_to_run
+                .iter()
+                .map(|u| u.to_string())
+                .collect::<Vec<_>>()
+                .join(",")
+        }
+    );
+    for unit in 0..p.units {
+        let mine: Vec<String> = p
+            .subjects
+            .iter()
+            .filter(|s| s.unit == unit)
+            .map(|s| format!("{}{}", s.id, if s.done { "" } else { "*" }))
+            .collect();
+        out += &format!("unit {unit}: {}\n", mine.join(" "));
+    }
+    out += "(* = not done)\n";
+    out
+}
+
+/// A report as JSON.
+pub fn to_value(value: &impl serde::Serialize) -> serde_json::Value {
+    // Invariant: plans and commit reports are plain structs of strings and numbers.
+    serde_json::to_value(value).expect("report serializes")
+}
+
+/// The text of a unit's report.
+pub fn unit_text(unit: Unit, r: &UnitReport, wall: f64) -> String {
+    let mut out = format!(
+        "unit {} of {}: {} subjects ({} computed, {} reused, {} failed), {} patches in {wall:.1} s\n",
+        unit.index,
+        unit.count,
+        r.parts.len(),
+        r.computed,
+        r.reused,
+        r.failed.len(),
+        r.patches
+    );
+    for (id, reason) in &r.failed {
+        out += &format!("  failed {id}: {reason}\n");
+    }
+    out
+}
+
+/// A unit's report as JSON.
+pub fn unit_json(unit: Unit, r: &UnitReport, wall: f64) -> serde_json::Value {
+    serde_json::json!({
+        "unit": unit.index,
+        "units": unit.count,
+        "subjects": r.parts.iter().map(|p| p.id.clone()).collect::<Vec<_>>(),
+        "computed": r.computed,
+        "reused": r.reused,
+        "failed": r.failed.iter().map(|(id, why)| serde_json::json!({"id": id, "reason": why})).collect::<Vec<_>>(),
+        "patches": r.patches,
+        "seconds": wall,
+    })
 }
 
 /// A one-paragraph summary of a build.
@@ -261,7 +459,12 @@ pub fn run_demo(
     run_build(&BuildArgs {
         workspace: workspace.to_path_buf(),
         store: store.to_path_buf(),
-        reference: reference.to_string(),
+        reference: Some(reference.to_string()),
+        unit: None,
+        units: None,
+        commit: false,
+        plan: false,
+        json: false,
         subjects: None,
         label: "v1".into(),
         dataset: "PorePatch-synthetic".into(),

@@ -13,6 +13,9 @@ pub const IO_ERROR: u8 = 3;
 /// Another writer got there first (a compare-and-swap ref conflict) or holds the store lock:
 /// worth retrying.
 pub const CONFLICT: u8 = 4;
+/// A build's reducer (`build --commit`) found subjects without a result: run their units (the
+/// message names them) and commit again.
+pub const INCOMPLETE: u8 = 5;
 /// stdout was closed early (`porepatch … | head`): 128 + SIGPIPE, as Unix tools do.
 pub const BROKEN_PIPE: u8 = 141;
 
@@ -21,6 +24,7 @@ pub fn of(e: &Error) -> u8 {
     match e {
         Error::Io { .. } | Error::Remote { .. } | Error::Subprocess { .. } => IO_ERROR,
         Error::RefConflict { .. } | Error::StoreBusy { .. } => CONFLICT,
+        Error::Incomplete { .. } => INCOMPLETE,
         _ => BAD_INPUT,
     }
 }

@@ -101,7 +101,7 @@ enum Command {
     Clone(transfer_cmd::CloneArgs),
     /// Build a version from COLMAP workspaces (the paper's ConstructPatchDataset).
     #[command(
-        after_help = "Example:\n  porepatch synth --out ws\n  porepatch build --workspace ws --store store --ref v1 --generator PSIFT"
+        after_help = "Example:\n  porepatch synth --out ws\n  porepatch build --workspace ws --store store --ref v1 --generator PSIFT\n\nAcross machines (README, \"Building on a cluster\"):\n  porepatch build --workspace ws --store s3://bucket/pp --plan --units 8\n  porepatch build --workspace ws --store s3://bucket/pp --unit 3 --units 8\n  porepatch build --workspace ws --store s3://bucket/pp --ref v1 --commit"
     )]
     Build(Box<build_cmd::BuildArgs>),
     /// Generate synthetic multi-view face workspaces (images, sparse model, fused.ply + .vis).
@@ -341,14 +341,37 @@ fn run(cli: Cli) -> porepatch::Result<ExitCode> {
         Command::Clone(args) => transfer_cmd::run_clone(&args)?,
         Command::Build(args) => {
             let start = std::time::Instant::now();
-            let report = build_cmd::run_build(&args)?;
-            let store = stores::open(&args.store)?;
-            let manifest = store.manifest(&report.version)?;
-            print!("{}", report::info_text(&store, &report.version, &manifest));
-            print!(
-                "\n{}",
-                build_cmd::build_summary(&report, start.elapsed().as_secs_f64())
-            );
+            let wall = || start.elapsed().as_secs_f64();
+            match build_cmd::run(&args)? {
+                build_cmd::BuildOutcome::Built(report) => {
+                    let store = stores::open(&args.store)?;
+                    let manifest = store.manifest(&report.version)?;
+                    print!("{}", report::info_text(&store, &report.version, &manifest));
+                    print!("\n{}", build_cmd::build_summary(&report, wall()));
+                }
+                build_cmd::BuildOutcome::Unit(unit, r) if args.json => {
+                    print_json(&build_cmd::unit_json(unit, &r, wall()))
+                }
+                build_cmd::BuildOutcome::Unit(unit, r) => {
+                    print!("{}", build_cmd::unit_text(unit, &r, wall()))
+                }
+                build_cmd::BuildOutcome::Committed(c) if args.json => {
+                    print_json(&build_cmd::to_value(&c))
+                }
+                build_cmd::BuildOutcome::Committed(c) => {
+                    let store = stores::open(&args.store)?;
+                    let manifest = store.manifest(&c.version)?;
+                    print!("{}", report::info_text(&store, &c.version, &manifest));
+                    println!(
+                        "\ncommitted {} subjects ({} failed) from their results: {} record bytes read, no shard read, {:.1} s (the units took {:.1} s)",
+                        c.subjects, c.failed, c.record_bytes, wall(), c.unit_seconds
+                    );
+                }
+                build_cmd::BuildOutcome::Planned(p) if args.json => {
+                    print_json(&build_cmd::to_value(&p))
+                }
+                build_cmd::BuildOutcome::Planned(p) => print!("{}", build_cmd::plan_text(&p)),
+            }
         }
         Command::Mine(args) => mine_cmd::run(&args)?,
         Command::Eval(args) => return eval_cmd::run(&args),

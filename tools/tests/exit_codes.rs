@@ -1,6 +1,6 @@
 //! The exit-code table of the README, one case per row: 0 ok, 1 check failed, 2 bad input or
-//! data, 3 I/O error, 4 conflict or busy store. A hostile store is an error exit (2) naming the
-//! object, never an abort (134) or a panic (101).
+//! data, 3 I/O error, 4 conflict or busy store, 5 an incomplete distributed build. A hostile
+//! store is an error exit (2) naming the object, never an abort (134) or a panic (101).
 
 mod common;
 
@@ -80,4 +80,47 @@ fn io_errors_exit_3_and_a_busy_store_exits_4() {
     assert!(err.contains("busy"), "{err}");
     drop(lock);
     exits(0, &["gc", s(&path)]);
+}
+
+#[test]
+fn a_build_commit_without_every_result_exits_5_naming_subjects_and_units() {
+    let dir = tempfile::tempdir().unwrap();
+    let ws = dir.path().join("ws");
+    let store = dir.path().join("store");
+    exits(
+        0,
+        &[
+            "synth",
+            "--out",
+            s(&ws),
+            "--subjects",
+            "3",
+            "--width",
+            "160",
+            "--height",
+            "200",
+            "--dense-points",
+            "300",
+        ],
+    );
+    let build = |extra: &[&str]| -> Vec<String> {
+        let base = ["build", "--workspace", s(&ws), "--store", s(&store)];
+        base.iter().chain(extra).map(|a| a.to_string()).collect()
+    };
+    let run = |code: i32, extra: &[&str]| {
+        let args = build(extra);
+        exits(code, &args.iter().map(String::as_str).collect::<Vec<_>>())
+    };
+    run(0, &["--unit", "1", "--units", "3"]);
+    let err = run(5, &["--ref", "v", "--commit", "--units", "3"]);
+    assert!(
+        err.contains("s000") && err.contains("s002") && !err.contains("s001 ("),
+        "{err}"
+    );
+    assert!(err.contains("re-run units 0,2 of 3"), "{err}");
+    // A unit index outside the count is bad usage.
+    run(2, &["--unit", "3", "--units", "3"]);
+    run(0, &["--unit", "0", "--units", "3"]);
+    run(0, &["--unit", "2", "--units", "3"]);
+    run(0, &["--ref", "v", "--commit"]);
 }

@@ -272,6 +272,15 @@ impl Remote {
         }
     }
 
+    /// Writes `bytes` at `rel` unconditionally (one PUT: readers see the old or the new value).
+    pub(crate) fn put(&self, rel: &str, bytes: Vec<u8>) -> Result<()> {
+        let key = self.key(rel);
+        let payload = PutPayload::from(Bytes::from(bytes));
+        self.block_on(self.store.put(&key, payload))?
+            .map(|_| ())
+            .map_err(|e| self.error("put", rel, e))
+    }
+
     /// Every key under `rel_prefix` (relative keys, sizes, versions, times).
     pub(crate) fn list(&self, rel_prefix: &str) -> Result<Vec<Meta>> {
         retried(|| self.list_once(rel_prefix))

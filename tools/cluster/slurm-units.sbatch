@@ -1,0 +1,16 @@
+#!/usr/bin/env bash
+# Slurm array of build units: one task per unit, SLURM_ARRAY_TASK_ID = the unit index.
+# Submit with tools/cluster/slurm-submit.sh (which sizes --array from PP_UNITS and chains the
+# reducer with --dependency=afterok), or by hand:
+#   sbatch --array=0-$((PP_UNITS - 1)) --export=ALL tools/cluster/slurm-units.sbatch
+#SBATCH --job-name=porepatch-unit
+#SBATCH --cpus-per-task=8
+#SBATCH --mem=32G
+#SBATCH --time=02:00:00
+#SBATCH --output=porepatch-unit-%A_%a.log
+set -euo pipefail
+# Each task uses the CPUs Slurm gave it (the builder parallelises over images and patches).
+export RAYON_NUM_THREADS="${SLURM_CPUS_PER_TASK:-${RAYON_NUM_THREADS:-}}"
+[ -n "$RAYON_NUM_THREADS" ] || unset RAYON_NUM_THREADS
+# sbatch runs a copy of this file from the spool directory: PP_TOOLS names the checkout's tools/cluster.
+exec bash "${PP_TOOLS:-$(dirname "$0")}/unit.sh"
