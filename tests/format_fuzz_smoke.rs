@@ -212,6 +212,52 @@ fn tables_never_panic() {
 }
 
 #[test]
+fn build_records_never_panic() {
+    // A real record of each hand-made subject; each mutation gets its hash made right again, so
+    // the checks behind the hash (lengths, header, tables, the part's consistency) are reached.
+    let (_dir, store) = temp_store(Encoding::Raw);
+    let records: Vec<(String, Vec<u8>)> = hand_made()
+        .into_iter()
+        .filter_map(|input| match input {
+            common::Input::Ok(s) => Some(s),
+            common::Input::Failed { .. } => None,
+        })
+        .map(|s| {
+            let id = s.id.clone();
+            let part = porepatch::writer::write_subject(&store, s, 4 * 4096).unwrap();
+            (
+                id,
+                porepatch::build::record::encode("k", &part, 1.0).unwrap(),
+            )
+        })
+        .collect();
+    let mut rng = Rng(0x5eed_1009);
+    let mut accepted = 0;
+    for it in 0..3_000 * scale() {
+        let (id, good) = &records[rng.below(records.len())];
+        let mut bytes = good[..good.len() - 32].to_vec();
+        mutate(&mut rng, &mut bytes);
+        let hash = blake3::hash(&bytes);
+        bytes.extend_from_slice(hash.as_bytes());
+        no_panic(
+            "build record",
+            it,
+            || match porepatch::build::record::decode("fuzzed", &bytes, "k", id) {
+                Ok(d) => {
+                    accepted += 1;
+                    assert!(d.part.check().is_ok(), "iteration {it}");
+                }
+                Err(Error::InvalidInput { what, .. }) => assert!(what.contains("fuzzed")),
+                Err(e) => panic!("iteration {it}: untyped record error {e:?}"),
+            },
+        );
+    }
+    // Flips inside coordinate values or pixel-free numbers leave a valid record.
+    assert!(accepted > 0, "no mutated record was accepted");
+    assert_bounded("build record");
+}
+
+#[test]
 fn refs_and_store_configs_never_panic() {
     let (_dir, store, _ds) = version();
     let root = store.root().to_path_buf();

@@ -109,6 +109,28 @@ pub fn encode(key: &str, part: &SubjectPart, seconds: f64) -> Result<Vec<u8>> {
     };
     let json = serde_json::to_vec(&header)
         .map_err(|e| Error::input("build record", key, e.to_string()))?;
+    // The decoder's bounds, enforced here too: a record it would refuse is never written.
+    let total = [
+        json.len(),
+        cameras.len(),
+        points.len(),
+        4 * part.patch_images.len(),
+        47,
+    ]
+    .iter()
+    .try_fold(0u64, |acc, &n| acc.checked_add(n as u64))
+    .unwrap_or(u64::MAX);
+    if json.len() > MAX_HEADER || total > MAX_RECORD_BYTES {
+        return Err(Error::LimitExceeded {
+            what: format!(
+                "build record of subject {} (header {} bytes)",
+                part.id,
+                json.len()
+            ),
+            value: total,
+            limit: MAX_RECORD_BYTES,
+        });
+    }
     let mut out = Vec::with_capacity(
         MAGIC.len()
             + 4

@@ -133,7 +133,35 @@ impl SubjectPart {
                 self.n_patches()
             ));
         }
+        self.check_patch_images()?;
         self.check_shards()
+    }
+
+    /// Within each label the image ids ascend (the canonical patch order), and every one is a
+    /// camera of the subject when it has cameras.
+    fn check_patch_images(&self) -> std::result::Result<(), String> {
+        let mut start = 0usize;
+        for (label, &views) in self.n_views.iter().enumerate() {
+            let end = start + views as usize;
+            let ids = &self.patch_images[start..end];
+            if ids.windows(2).any(|w| w[0] > w[1]) {
+                return Err(format!(
+                    "label {label}: patch image ids not in ascending order"
+                ));
+            }
+            let known = |id: &u32| {
+                self.cameras
+                    .binary_search_by_key(id, |c| c.image_id)
+                    .is_ok()
+            };
+            if let Some(id) = ids.iter().find(|id| !self.cameras.is_empty() && !known(id)) {
+                return Err(format!(
+                    "label {label}: patch image id {id} is not a camera"
+                ));
+            }
+            start = end;
+        }
+        Ok(())
     }
 
     fn check_shards(&self) -> std::result::Result<(), String> {

@@ -70,6 +70,7 @@ spec:
             - {name: PP_REF, value: v1}
             - {name: PP_BUILD_ARGS, value: ""}
             - {name: PP_COMMIT_WAIT_SECONDS, value: "7200"}
+            - {name: PP_COMMIT_POLL_SECONDS, value: "300"}
           envFrom:
             - secretRef: {name: porepatch-store}
           resources:

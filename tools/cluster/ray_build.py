@@ -6,9 +6,10 @@
         --ref v1 --units 64 [--address auto] [--cpus-per-unit 8] [-- BUILD OPTIONS...]
 
 Every node needs the porepatch binary (PORE_PATCH_BIN or PATH), the workspace at the same path
-and the store's credentials in its environment. A failed task is retried by Ray
-(`max_retries`); units are idempotent, so a retry after a partial run is safe. `--local` runs
-the same units in a process pool on this machine instead (no Ray needed).
+and the store's credentials in its environment. A unit that exits non-zero or whose worker dies
+is retried by Ray (`--retries`; units are idempotent, so a retry after a partial run is safe);
+each unit runs with RAYON_NUM_THREADS = its CPUs. `--local` runs the same units in a process
+pool on this machine instead (no Ray needed).
 """
 
 import argparse
@@ -22,12 +23,26 @@ def porepatch_bin():
     return os.environ.get("PORE_PATCH_BIN", "porepatch")
 
 
-def run_unit(workspace, store, unit, units, extra):
+def run_unit(workspace, store, unit, units, extra, threads=None):
     """One unit: `porepatch build --unit I --units N`; returns (unit, exit code, output tail)."""
     cmd = [porepatch_bin(), "build", "--workspace", workspace, "--store", store,
            "--unit", str(unit), "--units", str(units), *extra]
-    proc = subprocess.run(cmd, capture_output=True, text=True)
+    env = dict(os.environ)
+    if threads:
+        env["RAYON_NUM_THREADS"] = str(threads)
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=env)
     return unit, proc.returncode, (proc.stdout + proc.stderr)[-2000:]
+
+
+class UnitFailed(RuntimeError):
+    """A unit that exited non-zero (raised inside a Ray task, so that Ray retries it)."""
+
+
+def checked_unit(*job):
+    unit, rc, tail = run_unit(*job)
+    if rc != 0:
+        raise UnitFailed(f"unit {unit} exited {rc}:\n{tail}")
+    return unit, rc, tail
 
 
 def commit(workspace, store, ref, units, extra):
@@ -44,8 +59,17 @@ def run_all(args, extra):
     import ray  # only needed for a Ray cluster
 
     ray.init(address=args.address)
-    task = ray.remote(num_cpus=args.cpus_per_unit, max_retries=args.retries)(run_unit)
-    return ray.get([task.remote(*job) for job in jobs])
+    threads = max(1, int(args.cpus_per_unit))
+    task = ray.remote(num_cpus=args.cpus_per_unit, max_retries=args.retries,
+                      retry_exceptions=[UnitFailed])(checked_unit)
+    refs = [task.remote(*job, threads) for job in jobs]
+    results = []
+    for (_, _, unit, _, _), ref in zip(jobs, refs):
+        try:
+            results.append(ray.get(ref))
+        except Exception as e:  # the unit failed after its retries (or its worker died)
+            results.append((unit, 1, str(e)[-2000:]))
+    return results
 
 
 def main(argv=None):

@@ -10,7 +10,12 @@ here="$(cd "$(dirname "$0")" && pwd)"
 sbatch="${SBATCH:-sbatch}"
 array="${PP_ARRAY:-0-$((PP_UNITS - 1))}"
 export PP_TOOLS="$here"
+# The array's own SLURM_ARRAY_TASK_ID names each unit; a PP_UNIT of this shell must not leak.
+unset PP_UNIT
 units_job=$("$sbatch" --parsable --export=ALL --array="$array" "$here/slurm-units.sbatch")
 units_job="${units_job%%;*}"
-commit_job=$("$sbatch" --parsable --export=ALL --dependency="afterok:$units_job" "$here/slurm-commit.sbatch")
+# If a unit fails for good, the reducer is cancelled rather than left pending: re-submit the
+# missing units (PP_ARRAY) and the reducer.
+commit_job=$("$sbatch" --parsable --export=ALL --dependency="afterok:$units_job" \
+  --kill-on-invalid-dep=yes "$here/slurm-commit.sbatch")
 echo "units: job $units_job (array $array); reducer: job ${commit_job%%;*}"

@@ -12,5 +12,11 @@ set -euo pipefail
 # Each task uses the CPUs Slurm gave it (the builder parallelises over images and patches).
 export RAYON_NUM_THREADS="${SLURM_CPUS_PER_TASK:-${RAYON_NUM_THREADS:-}}"
 [ -n "$RAYON_NUM_THREADS" ] || unset RAYON_NUM_THREADS
-# sbatch runs a copy of this file from the spool directory: PP_TOOLS names the checkout's tools/cluster.
-exec bash "${PP_TOOLS:-$(dirname "$0")}/unit.sh"
+# sbatch runs a copy of this file from its spool directory, so "$0" does not lead back to the
+# checkout: PP_TOOLS (set by slurm-submit.sh), else tools/cluster under the directory sbatch
+# was run from, else (run by hand with bash) this file's directory.
+tools="${PP_TOOLS:-}"
+if [ -z "$tools" ] && [ -f "${SLURM_SUBMIT_DIR:-}/tools/cluster/unit.sh" ]; then
+  tools="$SLURM_SUBMIT_DIR/tools/cluster"
+fi
+exec bash "${tools:-$(dirname "$0")}/unit.sh"

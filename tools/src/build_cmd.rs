@@ -258,7 +258,10 @@ pub fn run(args: &BuildArgs) -> Result<BuildOutcome> {
         if let (Err(porepatch::Error::Incomplete { missing, .. }), Some(n)) =
             (&committed, args.units)
         {
-            eprint!("{}", rerun_hint(&store, &specs, &options, missing, n)?);
+            // A hint that cannot be made must not hide the exit code of the missing results.
+            if let Ok(hint) = rerun_hint(&store, &specs, &options, missing, n) {
+                eprint!("{hint}");
+            }
         }
         BuildOutcome::Committed(committed?)
     };
