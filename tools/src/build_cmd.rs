@@ -32,7 +32,7 @@ pub struct BuildArgs {
     pub reference: Option<String>,
     /// Build only the subjects of unit I (0-based) of --units N, store their results, and
     /// commit nothing (a Slurm array task, a Kubernetes Indexed Job pod, a Ray task).
-    #[arg(long, value_name = "I", requires = "units", conflicts_with_all = ["commit", "plan", "no_cache"])]
+    #[arg(long, value_name = "I", requires = "units", conflicts_with_all = ["commit", "plan", "no_cache", "reference"])]
     pub unit: Option<usize>,
     /// Number of units the build is split into (with --unit or --plan; with --commit, names
     /// the units to re-run when results are missing).

@@ -118,8 +118,9 @@ fn a_build_commit_without_every_result_exits_5_naming_subjects_and_units() {
         "{err}"
     );
     assert!(err.contains("re-run units 0,2 of 3"), "{err}");
-    // A unit index outside the count is bad usage.
+    // A unit index outside the count is bad usage, and so is a unit asked to set a ref.
     run(2, &["--unit", "3", "--units", "3"]);
+    run(2, &["--unit", "0", "--units", "3", "--ref", "v"]);
     run(0, &["--unit", "0", "--units", "3"]);
     run(0, &["--unit", "2", "--units", "3"]);
     run(0, &["--ref", "v", "--commit"]);
