@@ -166,14 +166,14 @@ pub fn stored_result(
     key: &str,
 ) -> Result<std::result::Result<(record::Decoded, u64), Unusable>> {
     let name = record_name(key);
-    let Some(bytes) = store
-        .get_record(&name, record::MAX_RECORD_BYTES)
-        .or_else(|e| match e {
-            Error::LimitExceeded { .. } => Ok(Some(Vec::new())),
-            other => Err(other),
-        })?
-    else {
-        return Ok(Err(Unusable::Missing));
+    let bytes = match store.get_record(&name, record::MAX_RECORD_BYTES) {
+        Ok(Some(bytes)) => bytes,
+        Ok(None) => return Ok(Err(Unusable::Missing)),
+        Err(Error::LimitExceeded { value, limit, .. }) => {
+            let why = format!("{value} bytes, more than the {limit} a record may have");
+            return Ok(Err(Unusable::Damaged(why)));
+        }
+        Err(e) => return Err(e),
     };
     let decoded = match record::decode(&name, &bytes, key, &spec.id) {
         Ok(d) if d.part.split == spec.split => d,
