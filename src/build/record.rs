@@ -25,7 +25,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
 use crate::format::tables::{decode_table, encode_cameras, encode_points};
-use crate::format::{ObjectId, PointRow, Split, TableKind};
+use crate::format::{ObjectId, Split, TableKind};
 use crate::writer::{PointInput, ShardPart, SubjectPart};
 
 const MAGIC: &[u8; 11] = b"PPRESULT/1\n";
@@ -66,23 +66,7 @@ pub fn encode(key: &str, part: &SubjectPart, seconds: f64) -> Result<Vec<u8>> {
         Vec::new()
     };
     let points = if ok {
-        let rows: Vec<PointRow> = part
-            .points
-            .iter()
-            .zip(&part.n_views)
-            .enumerate()
-            .map(|(label, (p, &n_views))| PointRow {
-                subject: part.id.clone(),
-                point_id: p.point_id,
-                label: label as u32,
-                xyz: p.xyz,
-                normal: p.normal,
-                rgb: p.rgb,
-                n_views,
-                anchor_dist_px: p.anchor_dist_px,
-            })
-            .collect();
-        encode_points(&rows)?
+        encode_points(&part.point_rows(0))?
     } else {
         Vec::new()
     };

@@ -54,25 +54,32 @@ impl Unit {
     }
 }
 
-/// The subjects of `specs` that fall to `unit`, in id order.
-pub fn assigned(specs: &[SubjectSpec], unit: Unit) -> Vec<&SubjectSpec> {
+/// Every subject with its unit, in id order: the one assignment rule (rank `r` in byte-wise id
+/// order goes to unit `r mod count`).
+fn by_rank(specs: &[SubjectSpec], count: usize) -> Vec<(usize, &SubjectSpec)> {
     let mut sorted: Vec<&SubjectSpec> = specs.iter().collect();
     sorted.sort_by(|a, b| a.id.cmp(&b.id));
     sorted
         .into_iter()
         .enumerate()
-        .filter(|(rank, _)| rank % unit.count == unit.index)
+        .map(|(rank, s)| (rank % count.max(1), s))
+        .collect()
+}
+
+/// The subjects of `specs` that fall to `unit`, in id order.
+pub fn assigned(specs: &[SubjectSpec], unit: Unit) -> Vec<&SubjectSpec> {
+    by_rank(specs, unit.count)
+        .into_iter()
+        .filter(|(u, _)| *u == unit.index)
         .map(|(_, s)| s)
         .collect()
 }
 
 /// The unit of each subject, in id order: `(id, unit index)`.
 pub fn assignment(specs: &[SubjectSpec], count: usize) -> Vec<(String, usize)> {
-    let mut ids: Vec<&str> = specs.iter().map(|s| s.id.as_str()).collect();
-    ids.sort_unstable();
-    ids.into_iter()
-        .enumerate()
-        .map(|(rank, id)| (id.to_string(), rank % count.max(1)))
+    by_rank(specs, count)
+        .into_iter()
+        .map(|(u, s)| (s.id.clone(), u))
         .collect()
 }
 
@@ -316,17 +323,14 @@ pub fn plan(
 ) -> Result<Plan> {
     Unit::new(0, units)?;
     let have: std::collections::BTreeSet<String> = store.list_records()?.into_iter().collect();
-    let by_id: std::collections::BTreeMap<&str, &SubjectSpec> =
-        specs.iter().map(|s| (s.id.as_str(), s)).collect();
     // Keys hash every input file: subjects in parallel, in order.
-    let subjects: Vec<PlannedSubject> = assignment(specs, units)
+    let subjects: Vec<PlannedSubject> = by_rank(specs, units)
         .into_par_iter()
-        .map(|(id, unit)| {
-            // Invariant: every id of the assignment comes from `specs`.
-            let key = result_key(by_id[id.as_str()], pipeline, shard_bytes)?;
+        .map(|(unit, spec)| {
+            let key = result_key(spec, pipeline, shard_bytes)?;
             let done = have.contains(&record_name(&key));
             Ok(PlannedSubject {
-                id,
+                id: spec.id.clone(),
                 unit,
                 key,
                 done,

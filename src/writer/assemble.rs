@@ -173,18 +173,8 @@ fn tables_and_stats(
         }
         stats.subjects_ok += 1;
         cameras.extend(s.cameras.iter().cloned());
-        for (p, &views) in s.points.iter().zip(&s.n_views) {
-            points.push(PointRow {
-                subject: s.id.clone(),
-                point_id: p.point_id,
-                label: points.len() as u32,
-                xyz: p.xyz,
-                normal: p.normal,
-                rgb: p.rgb,
-                n_views: views,
-                anchor_dist_px: p.anchor_dist_px,
-            });
-        }
+        // shard_refs checked the labels fit in u32.
+        points.extend(s.point_rows(points.len() as u32));
         stats.dense_points += s.points.len() as u64;
         stats.patches_total += n_patches;
         match s.split {

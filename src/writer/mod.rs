@@ -296,16 +296,14 @@ impl<'s> VersionWriter<'s> {
             &fetch,
             progress,
         )?;
-        Ok(SubjectPart {
-            id: id.to_string(),
-            split: s.split,
-            failure: None,
-            cameras: s.cameras.clone(),
-            points: s.points.clone(),
-            n_views: subject::n_views(&s.meta, s.points.len()),
-            patch_images: s.meta.iter().map(|m| m.image_id).collect(),
+        Ok(SubjectPart::ok(
+            id.to_string(),
+            s.split,
+            s.cameras.clone(),
+            s.points.clone(),
+            &s.meta,
             shards,
-        })
+        ))
     }
 }
 

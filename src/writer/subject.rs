@@ -15,7 +15,7 @@ use rayon::prelude::*;
 use crate::error::{Error, Result};
 use crate::format::manifest::LabelLayout;
 use crate::format::shard::{shard_size, write_shard};
-use crate::format::{CameraRow, ObjectId, ObjectKind, PatchMeta, Split, PATCH_BYTES};
+use crate::format::{CameraRow, ObjectId, ObjectKind, PatchMeta, PointRow, Split, PATCH_BYTES};
 use crate::progress::Progress;
 use crate::store::Store;
 
@@ -68,6 +68,46 @@ impl SubjectPart {
             patch_images: Vec::new(),
             shards: Vec::new(),
         }
+    }
+
+    /// An ok subject from its canonical rows: `meta` in patch order with subject-local labels.
+    pub(crate) fn ok(
+        id: String,
+        split: Split,
+        cameras: Vec<CameraRow>,
+        points: Vec<PointInput>,
+        meta: &[PatchMeta],
+        shards: Vec<ShardPart>,
+    ) -> SubjectPart {
+        SubjectPart {
+            n_views: n_views(meta, points.len()),
+            patch_images: meta.iter().map(|m| m.image_id).collect(),
+            id,
+            split,
+            failure: None,
+            cameras,
+            points,
+            shards,
+        }
+    }
+
+    /// The subject's `table:points` rows, its labels counted from `first_label`.
+    pub fn point_rows(&self, first_label: u32) -> Vec<PointRow> {
+        self.points
+            .iter()
+            .zip(&self.n_views)
+            .zip(first_label..)
+            .map(|((p, &n_views), label)| PointRow {
+                subject: self.id.clone(),
+                point_id: p.point_id,
+                label,
+                xyz: p.xyz,
+                normal: p.normal,
+                rgb: p.rgb,
+                n_views,
+                anchor_dist_px: p.anchor_dist_px,
+            })
+            .collect()
     }
 
     /// Patches of the subject.
@@ -338,16 +378,14 @@ impl Canonical {
             &fetch,
             &crate::progress::NoProgress,
         )?;
-        Ok(SubjectPart {
-            n_views: n_views(&self.meta, self.points.len()),
-            patch_images: self.meta.iter().map(|m| m.image_id).collect(),
-            id: self.id,
-            split: self.split,
-            failure: None,
-            cameras: self.cameras,
-            points: self.points,
+        Ok(SubjectPart::ok(
+            self.id,
+            self.split,
+            self.cameras,
+            self.points,
+            &self.meta,
             shards,
-        })
+        ))
     }
 }
 
@@ -362,7 +400,7 @@ pub fn write_subject(
 }
 
 /// Patches per label of canonical `meta` (labels `0 .. labels`).
-pub(crate) fn n_views(meta: &[PatchMeta], labels: usize) -> Vec<u32> {
+fn n_views(meta: &[PatchMeta], labels: usize) -> Vec<u32> {
     let mut views = vec![0u32; labels];
     for m in meta {
         views[m.label as usize] += 1;

@@ -8,7 +8,7 @@ use porepatch::build::pipeline::PipelineOptions;
 use porepatch::build::subjects::read_subjects;
 use porepatch::build::subjects::SubjectSpec;
 use porepatch::build::timing::Stage;
-use porepatch::build::units::{plan, Plan, Unit, UnitReport};
+use porepatch::build::units::{assignment, plan, Plan, Unit, UnitReport};
 use porepatch::build::version::{
     build_unit, build_version, commit_version, BuildOptions, BuildReport, CommitReport,
 };
@@ -258,10 +258,7 @@ pub fn run(args: &BuildArgs) -> Result<BuildOutcome> {
         if let (Err(porepatch::Error::Incomplete { missing, .. }), Some(n)) =
             (&committed, args.units)
         {
-            // A hint that cannot be made must not hide the exit code of the missing results.
-            if let Ok(hint) = rerun_hint(&store, &specs, &options, missing, n) {
-                eprint!("{hint}");
-            }
+            eprint!("{}", rerun_hint(&specs, missing, n));
         }
         BuildOutcome::Committed(committed?)
     };
@@ -269,29 +266,20 @@ pub fn run(args: &BuildArgs) -> Result<BuildOutcome> {
     Ok(outcome)
 }
 
-/// Which units to re-run for the `missing` subjects of a build split into `n` units.
-fn rerun_hint(
-    store: &Store,
-    specs: &[SubjectSpec],
-    options: &BuildOptions,
-    missing: &[(String, String)],
-    n: usize,
-) -> Result<String> {
-    let p = plan(store, specs, &options.pipeline, options.shard_bytes, n)?;
+/// Which units to re-run for the `missing` subjects of a build split into `n` units (from the
+/// assignment alone: the reducer already derived the keys).
+fn rerun_hint(specs: &[SubjectSpec], missing: &[(String, String)], n: usize) -> String {
     let ids: std::collections::BTreeSet<&str> = missing.iter().map(|(id, _)| id.as_str()).collect();
-    let mut units: Vec<usize> = p
-        .subjects
-        .iter()
-        .filter(|s| ids.contains(s.id.as_str()))
-        .map(|s| s.unit)
+    let units: std::collections::BTreeSet<usize> = assignment(specs, n)
+        .into_iter()
+        .filter(|(id, _)| ids.contains(id.as_str()))
+        .map(|(_, unit)| unit)
         .collect();
-    units.sort_unstable();
-    units.dedup();
     let list: Vec<String> = units.iter().map(|u| u.to_string()).collect();
-    Ok(format!(
+    format!(
         "re-run units {} of {n} (porepatch build ... --unit I --units {n}), then commit again\n",
         list.join(",")
-    ))
+    )
 }
 
 /// The text of a plan: one line per unit.
