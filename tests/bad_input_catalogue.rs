@@ -248,7 +248,7 @@ fn catalogue() -> Vec<Case> {
         case(
             "manifest: integer past 2^53",
             "InvalidManifest",
-            &["tables.points.raw_size", "2^53"],
+            &["tables.points.raw_size", "2^53 - 1", "1152921504606846976"],
             |f| edited(f, |m| m["tables"]["points"]["raw_size"] = json!(1u64 << 60)),
         ),
         case(
@@ -336,6 +336,30 @@ fn catalogue() -> Vec<Case> {
                     m["tables"]["pairs_hard"] = m["tables"]["pairs"].clone();
                     m["tables"]["pairs_hard"]["kind"] = json!("table:pairs_hard");
                 })
+            },
+        ),
+        case(
+            "manifest: optional member null",
+            "InvalidManifest",
+            &["tables.pairs_hard", "null"],
+            |f| {
+                edited(f, |m| {
+                    m["format"] = json!("porepatch/2.1");
+                    m["tables"]["pairs_hard"] = Value::Null;
+                })
+            },
+        ),
+        case(
+            "manifest: integer past 2^53 written as digits",
+            "InvalidManifest",
+            &["100000000000000000000", "2^53 - 1", "anchor_threshold_px"],
+            |f| {
+                let text = canonical_text(f).replacen(
+                    "\"anchor_threshold_px\":5",
+                    "\"anchor_threshold_px\":100000000000000000000",
+                    1,
+                );
+                manifest_err(text.as_bytes())
             },
         ),
         case(
@@ -460,9 +484,14 @@ fn catalogue() -> Vec<Case> {
             "InvalidTable",
             &["catalogue", "PAR1"],
             |f| {
-                decode_table("catalogue", TableKind::Pairs, &f.pairs[..f.pairs.len() - 1])
-                    .err()
-                    .unwrap()
+                decode_table(
+                    "catalogue",
+                    TableKind::Pairs,
+                    &f.pairs[..f.pairs.len() - 1],
+                    None,
+                )
+                .err()
+                .unwrap()
             },
         ),
         case(
@@ -473,7 +502,7 @@ fn catalogue() -> Vec<Case> {
                 let mut b = f.pairs.clone();
                 let n = b.len();
                 b[n - 8..n - 4].copy_from_slice(&u32::MAX.to_le_bytes());
-                decode_table("catalogue", TableKind::Pairs, &b)
+                decode_table("catalogue", TableKind::Pairs, &b, None)
                     .err()
                     .unwrap()
             },
@@ -486,7 +515,7 @@ fn catalogue() -> Vec<Case> {
                 let mut b = f.pairs.clone();
                 let at = b.windows(9).position(|w| w == b"porepatch").unwrap();
                 b[at] = b'P';
-                decode_table("catalogue", TableKind::Pairs, &b)
+                decode_table("catalogue", TableKind::Pairs, &b, None)
                     .err()
                     .unwrap()
             },
@@ -496,7 +525,7 @@ fn catalogue() -> Vec<Case> {
             "InvalidTable",
             &["table:points", "missing column"],
             |f| {
-                decode_table("catalogue", TableKind::Points, &f.subjects)
+                decode_table("catalogue", TableKind::Points, &f.subjects, None)
                     .err()
                     .unwrap()
             },
@@ -506,7 +535,7 @@ fn catalogue() -> Vec<Case> {
             "InvalidTable",
             &["missing column \"subject\""],
             |f| {
-                decode_table("catalogue", TableKind::Cameras, &f.pairs)
+                decode_table("catalogue", TableKind::Cameras, &f.pairs, None)
                     .err()
                     .unwrap()
             },

@@ -192,7 +192,7 @@ fn tables_never_panic() {
         let mut bytes = good.clone();
         mutate(&mut rng, &mut bytes);
         no_panic("table", it, || {
-            match decode_table("fuzzed", *kind, &bytes) {
+            match decode_table("fuzzed", *kind, &bytes, None) {
                 Ok(t) => {
                     accepted += 1;
                     let _ = match kind {

@@ -16,7 +16,7 @@ use porepatch::{Dataset, Encoding, PairSource, RefExpect};
 /// The version id of `hand_made()` with 40 random pairs (seed 7), format `porepatch/2`.
 const GOLDEN_BASE: &str = "4ede541cff07240292bc748fdf70777372b7f0d4390aad891637e8fb6f5daabe";
 /// Its derived version with two hard pairs, format `porepatch/2.1`.
-const GOLDEN_DERIVED: &str = "38e087023b19b81e7ea1ebbcc0a56eb350f2388b84e666bdc36929a28938d6ac";
+const GOLDEN_DERIVED: &str = "15726b2df934001f3cdc6947c8745c8e38053adaea22e3e37b3633db0f02113b";
 
 #[test]
 fn golden_version_ids_are_pinned_in_every_encoding() {
@@ -46,16 +46,17 @@ fn golden_version_ids_are_pinned_in_every_encoding() {
             "{encoding:?}: the golden version id changed; objects now {ids:#?}"
         );
         let a = ds.split(Split::Test).ranges()[0].start;
+        // Canonical rows (SPEC.md §4.5): a < b, sorted.
         let hard = [
-            PairRow {
-                patch_a: a,
-                patch_b: a + 1,
-                is_match: ds.label_of(a as usize).unwrap() == ds.label_of(a as usize + 1).unwrap(),
-            },
             PairRow {
                 patch_a: 0,
                 patch_b: a,
                 is_match: false,
+            },
+            PairRow {
+                patch_a: a,
+                patch_b: a + 1,
+                is_match: ds.label_of(a as usize).unwrap() == ds.label_of(a as usize + 1).unwrap(),
             },
         ];
         let derived = porepatch::eval::derive_with_hard_pairs(

@@ -173,12 +173,12 @@ fn derive_checks_every_pair() {
     let wrong = [
         PairRow {
             patch_a: 0,
-            patch_b: 3,
-            is_match: false,
+            patch_b: 1,
+            is_match: true,
         },
         PairRow {
             patch_a: 0,
-            patch_b: 1,
+            patch_b: 2,
             is_match: false,
         },
     ];
@@ -187,6 +187,20 @@ fn derive_checks_every_pair() {
         err.to_string().contains("pairs_hard[1]") && err.to_string().contains("is_match"),
         "{err}"
     );
+    // Rows out of the canonical order are refused before they are written.
+    for rows in [[(3, 0), (4, 5)], [(0, 3), (0, 3)], [(0, 4), (0, 3)]] {
+        let pairs: Vec<PairRow> = rows
+            .iter()
+            .map(|&(a, b)| PairRow {
+                patch_a: a,
+                patch_b: b,
+                is_match: false,
+            })
+            .collect();
+        let err =
+            derive_with_hard_pairs(&store, &base, &pairs, &DeriveOptions::default()).unwrap_err();
+        assert!(err.to_string().contains("canonical"), "{rows:?}: {err}");
+    }
 }
 
 #[test]
@@ -221,6 +235,38 @@ fn reader_checks_a_pairs_hard_table_written_by_someone_else() {
         err.to_string().contains("row 0") && err.to_string().contains("is_match"),
         "{err}"
     );
+    // Rows that break the table's canonical order (a < b, sorted, unique) are refused by the
+    // reader too: each table is checked alone, before its labels.
+    for rows in [[(3u32, 0u32), (4, 5)], [(0, 3), (0, 3)], [(0, 4), (0, 3)]] {
+        let rows: Vec<PairRow> = rows
+            .iter()
+            .map(|&(a, b)| PairRow {
+                patch_a: a,
+                patch_b: b,
+                is_match: base.label_of(a as usize).unwrap() == base.label_of(b as usize).unwrap(),
+            })
+            .collect();
+        let bytes = encode_pairs(TableKind::PairsHard, &rows).unwrap();
+        let obj = store
+            .put(ObjectKind::Table(TableKind::PairsHard), &bytes)
+            .unwrap();
+        let mut m = m.clone();
+        m.tables.pairs_hard = Some(TableRef {
+            id: obj.id,
+            kind: obj.kind,
+            raw_size: obj.raw_size,
+            rows: 2,
+        });
+        let id = store.put_manifest(&m).unwrap();
+        let err = Dataset::open(&store, &id.to_hex())
+            .unwrap()
+            .pairs_hard()
+            .unwrap_err();
+        assert!(
+            err.to_string().contains("canonical rows"),
+            "{rows:?}: {err}"
+        );
+    }
     // A wrong kind for the member is refused when the manifest is read.
     let mut bad = m.clone();
     bad.tables.pairs_hard.as_mut().unwrap().kind = ObjectKind::Table(TableKind::Pairs);

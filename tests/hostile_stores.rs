@@ -549,3 +549,27 @@ fn verify_bounds_a_forged_zstd_shard_size_by_its_rows() {
         p.kind == "version" && p.problem.contains("declared raw_size")
     });
 }
+
+#[test]
+fn entries_of_refs_that_are_not_ref_names_are_ignored_not_errors() {
+    let (_dir, store, _) = good(Encoding::Raw);
+    let refs = store.root().join("refs");
+    let id = std::fs::read(refs.join("main")).unwrap();
+    // A hidden file, an editor backup and junk: none is a ref (SPEC.md §2.5).
+    std::fs::write(refs.join(".hidden"), &id).unwrap();
+    std::fs::write(refs.join("-dash"), b"junk").unwrap();
+    std::fs::write(refs.join("main~"), &id).unwrap();
+    let report = porepatch::load::verify_store(&store, &NoProgress).unwrap();
+    assert!(report.is_ok(), "{:?}", report.problems);
+    assert_eq!(report.refs, 1);
+    assert_eq!(report.ignored_ref_entries, ["-dash", ".hidden", "main~"]);
+    assert_eq!(store.refs().unwrap().len(), 1);
+    // gc treats them as no roots either, and keeps every file under refs/.
+    store.gc().unwrap();
+    assert!(refs.join(".hidden").is_file() && refs.join("-dash").is_file());
+    // Asked for by name, such a name is refused.
+    for name in [".hidden", "-dash", "main~"] {
+        let err = store.resolve(name).unwrap_err();
+        assert!(matches!(err, Error::InvalidName { .. }), "{name}: {err}");
+    }
+}

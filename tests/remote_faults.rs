@@ -204,3 +204,52 @@ fn cut_downloads_never_leave_an_entry_in_the_cache() {
         patches(&Dataset::open(&local, "main").unwrap())
     );
 }
+
+#[test]
+fn a_body_cut_every_time_costs_three_attempts_each_resumed_up_to_retries_times() {
+    let dir = tempfile::tempdir().unwrap();
+    let (local, _) = local_version(&dir.path().join("local"));
+    let (url, direct) = remote_common::new_s3_store("cut", &dir.path().join("d"));
+    transfer(
+        &local,
+        &direct,
+        &[],
+        &TransferOptions::default(),
+        &NoProgress,
+    )
+    .unwrap();
+    // SPEC.md §2.8: an attempt is one GET plus up to `retries` range requests resuming where
+    // the body was cut; 3 attempts in all, each from the start.
+    for (retries, resumes) in [(0u64, 0u64), (1, 1), (2, 2)] {
+        // Every GET after the store config's and the ref's (the manifest's and on) is cut.
+        let proxy = FaultProxy::start(
+            remote_common::s3_endpoint(),
+            Plan {
+                fault: Fault::ResetMidBody,
+                every: 1,
+                after: 2,
+                method: Some("GET"),
+            },
+        );
+        let cache = dir.path().join(format!("cache-{retries}"));
+        let reader = Store::open_with(
+            &url,
+            &options(&proxy.endpoint, &cache, &retries.to_string()),
+        )
+        .unwrap();
+        let err = Dataset::open(&reader, "main").unwrap_err();
+        assert!(matches!(err, Error::Remote { .. }), "{err}");
+        let log = proxy.log.lock().unwrap().clone();
+        let gets: Vec<&String> = log
+            .iter()
+            .filter(|l| l.starts_with("GET ") && l.contains("/objects/"))
+            .collect();
+        let restarts = gets.iter().filter(|l| !l.ends_with("[range]")).count() as u64;
+        assert_eq!(restarts, 3, "retries={retries}: {log:?}");
+        assert_eq!(
+            gets.len() as u64,
+            3 * (1 + resumes),
+            "retries={retries}: {log:?}"
+        );
+    }
+}

@@ -7,7 +7,7 @@ use porepatch::format::TableKind;
 
 fuzz_target!(|data: &[u8]| {
     for kind in TableKind::ALL {
-        if let Ok(t) = decode_table("fuzzed", kind, data) {
+        if let Ok(t) = decode_table("fuzzed", kind, data, None) {
             let _ = t.subjects();
             let _ = t.cameras();
             let _ = t.points();

@@ -196,10 +196,10 @@ fn decode_inner(bytes: &[u8], key: &str, subject: &str) -> std::result::Result<D
     let mut part = SubjectPart::failed(subject, h.split, "");
     part.failure = h.failure;
     if part.failure.is_none() {
-        part.cameras = decode_table(key, TableKind::Cameras, cameras)
+        part.cameras = decode_table(key, TableKind::Cameras, cameras, None)
             .and_then(|t| t.cameras())
             .map_err(|e| format!("cameras: {e}"))?;
-        let rows = decode_table(key, TableKind::Points, points)
+        let rows = decode_table(key, TableKind::Points, points, None)
             .and_then(|t| t.points())
             .map_err(|e| format!("points: {e}"))?;
         for (i, p) in rows.iter().enumerate() {

@@ -29,8 +29,8 @@ pub struct DeriveOptions {
 
 /// Commits a version equal to `base` plus `table:pairs_hard` = `pairs`, with `base` as its only
 /// parent and format `porepatch/2.1` (or the base's, when later). `store` must be the store `base` was opened from (the
-/// new manifest references its objects). Every pair is checked: both patches in range and
-/// `is_match` equal to label equality.
+/// new manifest references its objects). Every pair is checked: both patches in range, the
+/// rows canonical (SPEC.md §4.5) and `is_match` equal to label equality.
 pub fn derive_with_hard_pairs(
     store: &Store,
     base: &Dataset,
@@ -48,6 +48,17 @@ pub fn derive_with_hard_pairs(
                     format!("patch index must be < {n} (the version's patch count)"),
                 ));
             }
+        }
+        let after_previous = row == 0 || {
+            let q = &pairs[row - 1];
+            (q.patch_a, q.patch_b) < (p.patch_a, p.patch_b)
+        };
+        if p.patch_a >= p.patch_b || !after_previous {
+            return Err(Error::input(
+                &what,
+                format!("({}, {})", p.patch_a, p.patch_b),
+                "rows must be canonical: patch_a < patch_b, sorted by (patch_a, patch_b), unique (SPEC.md §4.5)",
+            ));
         }
         let same = base.label_of(p.patch_a as usize)? == base.label_of(p.patch_b as usize)?;
         if same != p.is_match {

@@ -16,22 +16,10 @@ pub fn to_canonical(value: &Value) -> Result<Vec<u8>, String> {
     Ok(out)
 }
 
-/// Whether `bytes` are exactly the canonical form of the JSON they hold; `Err` says where the
-/// first difference is (or why they are not JSON).
-pub fn check_canonical(bytes: &[u8]) -> Result<Value, String> {
-    let value: Value = serde_json::from_slice(bytes).map_err(|e| format!("not valid JSON: {e}"))?;
-    let canonical = to_canonical(&value)?;
-    if canonical != bytes {
-        let at = crate::format::first_difference(&canonical, bytes);
-        let context =
-            String::from_utf8_lossy(&bytes[at.saturating_sub(20)..(at + 20).min(bytes.len())])
-                .into_owned();
-        return Err(format!(
-            "not canonical JSON (RFC 8785, SPEC.md §5.1): first difference at byte {at}, near {context:?}"
-        ));
-    }
-    Ok(value)
-}
+/// Whether `bytes` are exactly the canonical form of the JSON they hold, checked in one pass
+/// over the bytes without building a value; `Err` says where the first violation is (or why
+/// they are not JSON).
+pub use super::jcs_check::check_canonical;
 
 /// Writes `value`, found at member `path` (for errors: `shards[0].rows`).
 fn write_value(value: &Value, out: &mut Vec<u8>, path: &mut String) -> Result<(), String> {
@@ -117,7 +105,15 @@ fn write_number(n: &Number, out: &mut Vec<u8>) -> Result<(), String> {
     } else {
         // Invariant: a serde_json number is u64, i64 or a finite f64.
         let f = n.as_f64().expect("a JSON number is u64, i64 or f64");
-        out.extend_from_slice(ecmascript_number(f).as_bytes());
+        let text = ecmascript_number(f);
+        // A double of magnitude 2^53 to 1e21 prints as plain digits: an integer beyond the
+        // exact range, which the canonical form has no way to write (SPEC.md §5.1).
+        if f.abs() > MAX_SAFE_INTEGER as f64 && !text.contains(['.', 'e']) {
+            return Err(format!(
+                "number {text} is an integer beyond 2^53 - 1, the largest exact JSON number (RFC 8785)"
+            ));
+        }
+        out.extend_from_slice(text.as_bytes());
     }
     Ok(())
 }
@@ -189,6 +185,80 @@ mod tests {
         }
     }
 
+    fn next(seed: &mut u64) -> usize {
+        *seed = seed
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        (*seed >> 33) as usize
+    }
+
+    /// A small JSON value from `seed`: every kind, nested, with keys that need UTF-16 order.
+    fn value(seed: &mut u64, depth: u32) -> Value {
+        let keys = ["a", "b", "é", "😀", "\u{ffff}", "\n", "\"", "A", ""];
+        let strings = ["", "x", "\u{1f}", "\u{7f}", "/", "\\", "€", "\t"];
+        match next(seed) % if depth == 0 { 6 } else { 8 } {
+            0 => Value::Null,
+            1 => Value::Bool(next(seed).is_multiple_of(2)),
+            2 => Value::from(next(seed) as i64 - (1 << 30)),
+            3 => Value::from([0.1, 1e21, 1e-7, -2.5, 5e-324, 123.25][next(seed) % 6]),
+            4 => Value::from(strings[next(seed) % strings.len()]),
+            5 => Value::from(MAX_SAFE_INTEGER),
+            6 => {
+                let n = next(seed) % 4;
+                Value::Array((0..n).map(|_| value(seed, depth - 1)).collect())
+            }
+            _ => {
+                let n = next(seed) % 4;
+                let mut map = serde_json::Map::new();
+                for _ in 0..n {
+                    let k = keys[next(seed) % keys.len()].to_string();
+                    map.insert(k, value(seed, depth - 1));
+                }
+                Value::Object(map)
+            }
+        }
+    }
+
+    #[test]
+    fn the_byte_check_agrees_with_the_definition() {
+        // Canonical means: equal to the canonical form of the value it parses to.
+        let defined = |b: &[u8]| {
+            serde_json::from_slice::<Value>(b)
+                .ok()
+                .and_then(|v| to_canonical(&v).ok())
+                .is_some_and(|c| c == b)
+        };
+        let mut seed = 7u64;
+        let mut accepted = 0;
+        for _ in 0..3000 {
+            let v = value(&mut seed, 3);
+            let good = to_canonical(&v).unwrap();
+            assert!(
+                check_canonical(&good).is_ok(),
+                "{}",
+                String::from_utf8_lossy(&good)
+            );
+            // One edit: a flip, an inserted byte or a removed byte.
+            let mut b = good.clone();
+            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1);
+            let at = (seed >> 33) as usize % (b.len() + 1);
+            match (seed >> 20) % 3 {
+                0 if at < b.len() => b[at] ^= 1 << ((seed >> 10) % 8),
+                1 => b.insert(at, b" 0,:\"-.e"[(seed >> 12) as usize % 8]),
+                _ if at < b.len() => drop(b.remove(at)),
+                _ => {}
+            }
+            assert_eq!(
+                check_canonical(&b).is_ok(),
+                defined(&b),
+                "{}",
+                String::from_utf8_lossy(&b)
+            );
+            accepted += usize::from(b != good && defined(&b));
+        }
+        assert!(accepted > 0, "some edits give another canonical value");
+    }
+
     #[test]
     fn canonical_form_and_its_check() {
         let v: Value = serde_json::from_str(
@@ -210,6 +280,10 @@ mod tests {
             b"{\"a\":-0}",
             b"{\"a\":1e2}",
             b"{\"a\":9007199254740993}",
+            b"{\"a\":9007199254740992}",
+            b"{\"a\":100000000000000000000}",
+            b"{\"a\":18446744073709551616}",
+            b"{\"a\":-100000000000000000000}",
             b"{\"a\":\"\\u00e9\"}",
             b"{\"a\":1}\n",
         ] {
@@ -219,6 +293,8 @@ mod tests {
                 String::from_utf8_lossy(bad)
             );
         }
+        // Beyond the exact integers only the exponent form (1e+21 and up) can be written.
+        assert!(check_canonical(b"{\"a\":1e+21}").is_ok());
         // A key outside the BMP sorts by its surrogates, above U+E000..U+FFFF (JCS, not code points).
         let v: Value = serde_json::from_str(r#"{"😀":1,"\uffff":2}"#).unwrap();
         assert_eq!(

@@ -85,8 +85,30 @@ pub struct Builder {
     pub name: String,
     /// Tool version.
     pub version: String,
-    /// Every option that influenced the output, by name.
+    /// Every option that influenced the output, by name. Readers decode at most
+    /// [`MAX_OPTIONS_BYTES`] of it (SPEC.md §5.3).
+    #[serde(deserialize_with = "bounded_options")]
     pub options: BTreeMap<String, Value>,
+}
+
+/// The largest `provenance.builder.options` (as canonical JSON) a reader decodes: the options are
+/// informative, free-form values, the one part of a manifest decoded into a JSON tree (tens of
+/// bytes per byte), so their size is capped (SPEC.md §5.3).
+pub const MAX_OPTIONS_BYTES: usize = 1 << 20;
+
+/// `provenance.builder.options`, refused beyond [`MAX_OPTIONS_BYTES`] before its tree is built.
+fn bounded_options<'de, D: serde::Deserializer<'de>>(
+    d: D,
+) -> std::result::Result<BTreeMap<String, Value>, D::Error> {
+    use serde::de::Error as _;
+    let raw = Box::<serde_json::value::RawValue>::deserialize(d)?;
+    if raw.get().len() > MAX_OPTIONS_BYTES {
+        return Err(D::Error::custom(format!(
+            "{} bytes of options, more than the {MAX_OPTIONS_BYTES} a reader decodes (SPEC.md §5.3)",
+            raw.get().len()
+        )));
+    }
+    serde_json::from_str(raw.get()).map_err(D::Error::custom)
 }
 
 /// Provenance of a version (SPEC.md §5.3).
@@ -141,9 +163,22 @@ pub struct Tables {
     pub points: TableRef,
     /// `table:pairs`.
     pub pairs: TableRef,
-    /// `table:pairs_hard` (format 2.1, optional): mined hard verification pairs.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    /// `table:pairs_hard` (format 2.1, optional): mined hard verification pairs. Absent when
+    /// the version has none; `null` is refused (SPEC.md §5.3: optional members are never null).
+    #[serde(
+        default,
+        skip_serializing_if = "Option::is_none",
+        deserialize_with = "present_table"
+    )]
     pub pairs_hard: Option<TableRef>,
+}
+
+/// An optional member that is present: a table reference, never `null` (absence is handled by
+/// `#[serde(default)]`).
+fn present_table<'de, D: serde::Deserializer<'de>>(
+    deserializer: D,
+) -> std::result::Result<Option<TableRef>, D::Error> {
+    TableRef::deserialize(deserializer).map(Some)
 }
 
 /// How a version's `table:pairs` was made (SPEC.md §4.4): the one normative record of the
@@ -270,35 +305,25 @@ impl Manifest {
         super::jcs::to_canonical(&value).map_err(|e| Error::input("manifest", "<value>", e))
     }
 
-    /// Parses and validates manifest bytes read from object `id` (SPEC.md §5.2).
+    /// Parses and validates manifest bytes read from object `id` (SPEC.md §5.2). Memory is
+    /// bounded by a small multiple of `bytes.len()` (SPEC.md §7): the canonical form is checked
+    /// over the bytes, and the members are decoded into their types, never into a JSON tree
+    /// (but for `provenance.builder.options`, at most [`MAX_OPTIONS_BYTES`]).
     pub fn from_json(id: &str, bytes: &[u8]) -> Result<Self> {
-        let value: Value = serde_json::from_slice(bytes).map_err(|e| Error::InvalidManifest {
+        let bad = |reason: String| Error::InvalidManifest {
             id: id.to_string(),
-            reason: format!("not valid JSON: {e}"),
-        })?;
+            reason,
+        };
         // Format and feature checks come first so that a newer manifest whose other fields no
         // longer match this reader's schema is reported as "newer", not as "malformed".
-        check_format(id, &value)?;
-        let canonical =
-            super::jcs::to_canonical(&value).map_err(|reason| Error::InvalidManifest {
-                id: id.to_string(),
-                reason,
-            })?;
-        if canonical != bytes {
-            // Invariant: `bytes` parsed, so the check gives its reason.
-            let reason = super::jcs::check_canonical(bytes)
-                .expect_err("bytes differ from their canonical form");
-            return Err(Error::InvalidManifest {
-                id: id.to_string(),
-                reason,
-            });
-        }
+        let head: Head =
+            serde_json::from_slice(bytes).map_err(|e| bad(format!("not valid JSON: {e}")))?;
+        check_format(id, &head)?;
+        super::jcs::check_canonical(bytes).map_err(&bad)?;
         // serde_path_to_error names the member that is missing or of the wrong type.
-        let manifest: Manifest =
-            serde_path_to_error::deserialize(value).map_err(|e| Error::InvalidManifest {
-                id: id.to_string(),
-                reason: format!("member `{}`: {}", e.path(), e.inner()),
-            })?;
+        let mut de = serde_json::Deserializer::from_slice(bytes);
+        let manifest: Manifest = serde_path_to_error::deserialize(&mut de)
+            .map_err(|e| bad(format!("member `{}`: {}", e.path(), e.inner())))?;
         manifest.validate(id)?;
         Ok(manifest)
     }
@@ -530,25 +555,160 @@ fn check_created(created: &str) -> std::result::Result<(), String> {
     }
 }
 
+/// The members a reader checks before anything else (SPEC.md §5.2), read without decoding the
+/// rest: other members are skipped, and each required feature is checked as it is read.
+#[derive(Deserialize)]
+struct Head {
+    format: Option<FormatString>,
+    #[serde(default)]
+    required_features: Features,
+}
+
+/// `format`, or what stands there when it is not a string.
+enum FormatString {
+    Text(String),
+    NotAString,
+}
+
+impl<'de> Deserialize<'de> for FormatString {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> std::result::Result<Self, D::Error> {
+        struct Visit;
+        impl<'de> serde::de::Visitor<'de> for Visit {
+            type Value = FormatString;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str("a format string")
+            }
+            fn visit_str<E>(self, s: &str) -> std::result::Result<FormatString, E> {
+                Ok(FormatString::Text(s.to_string()))
+            }
+            fn visit_map<A: serde::de::MapAccess<'de>>(
+                self,
+                mut map: A,
+            ) -> std::result::Result<FormatString, A::Error> {
+                while map
+                    .next_entry::<serde::de::IgnoredAny, serde::de::IgnoredAny>()?
+                    .is_some()
+                {}
+                Ok(FormatString::NotAString)
+            }
+            fn visit_seq<A: serde::de::SeqAccess<'de>>(
+                self,
+                mut seq: A,
+            ) -> std::result::Result<FormatString, A::Error> {
+                while seq.next_element::<serde::de::IgnoredAny>()?.is_some() {}
+                Ok(FormatString::NotAString)
+            }
+            fn visit_bool<E>(self, _: bool) -> std::result::Result<FormatString, E> {
+                Ok(FormatString::NotAString)
+            }
+            fn visit_i64<E>(self, _: i64) -> std::result::Result<FormatString, E> {
+                Ok(FormatString::NotAString)
+            }
+            fn visit_u64<E>(self, _: u64) -> std::result::Result<FormatString, E> {
+                Ok(FormatString::NotAString)
+            }
+            fn visit_f64<E>(self, _: f64) -> std::result::Result<FormatString, E> {
+                Ok(FormatString::NotAString)
+            }
+            fn visit_unit<E>(self) -> std::result::Result<FormatString, E> {
+                Ok(FormatString::NotAString)
+            }
+        }
+        d.deserialize_any(Visit)
+    }
+}
+
+/// The first required feature this reader does not know, if any (the others are not kept).
+#[derive(Default)]
+struct Features {
+    unknown: Option<String>,
+}
+
+impl<'de> Deserialize<'de> for Features {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> std::result::Result<Self, D::Error> {
+        struct Visit;
+        impl<'de> serde::de::Visitor<'de> for Visit {
+            type Value = Features;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str("an array of feature names")
+            }
+            fn visit_seq<A: serde::de::SeqAccess<'de>>(
+                self,
+                mut seq: A,
+            ) -> std::result::Result<Features, A::Error> {
+                let mut out = Features::default();
+                while let Some(name) = seq.next_element::<FeatureName>()? {
+                    if out.unknown.is_none() && !KNOWN_FEATURES.contains(&name.0.as_str()) {
+                        out.unknown = Some(name.0);
+                    }
+                }
+                Ok(out)
+            }
+            // Not an array: the typed decoding names the member and its type.
+            fn visit_map<A: serde::de::MapAccess<'de>>(
+                self,
+                mut map: A,
+            ) -> std::result::Result<Features, A::Error> {
+                while map
+                    .next_entry::<serde::de::IgnoredAny, serde::de::IgnoredAny>()?
+                    .is_some()
+                {}
+                Ok(Features::default())
+            }
+            fn visit_str<E>(self, _: &str) -> std::result::Result<Features, E> {
+                Ok(Features::default())
+            }
+            fn visit_bool<E>(self, _: bool) -> std::result::Result<Features, E> {
+                Ok(Features::default())
+            }
+            fn visit_u64<E>(self, _: u64) -> std::result::Result<Features, E> {
+                Ok(Features::default())
+            }
+            fn visit_i64<E>(self, _: i64) -> std::result::Result<Features, E> {
+                Ok(Features::default())
+            }
+            fn visit_f64<E>(self, _: f64) -> std::result::Result<Features, E> {
+                Ok(Features::default())
+            }
+            fn visit_unit<E>(self) -> std::result::Result<Features, E> {
+                Ok(Features::default())
+            }
+        }
+        d.deserialize_any(Visit)
+    }
+}
+
+/// One element of `required_features`: its text (bounded), or `<non-string>`.
+struct FeatureName(String);
+
+impl<'de> Deserialize<'de> for FeatureName {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> std::result::Result<Self, D::Error> {
+        Ok(FeatureName(match FormatString::deserialize(d)? {
+            FormatString::Text(t) => t,
+            FormatString::NotAString => "<non-string>".into(),
+        }))
+    }
+}
+
 /// Refuses newer major formats and unknown required features before anything else is read.
-fn check_format(id: &str, value: &Value) -> Result<()> {
-    let format =
-        value
-            .get("format")
-            .and_then(Value::as_str)
-            .ok_or_else(|| Error::InvalidManifest {
-                id: id.to_string(),
-                reason: "missing string field \"format\"".into(),
-            })?;
-    format
-        .strip_prefix("porepatch/")
-        .ok_or_else(|| Error::InvalidManifest {
-            id: id.to_string(),
-            reason: format!("format = {format:?}: must start with \"porepatch/\""),
-        })?;
-    let (major, _) = parse_format(format).ok_or_else(|| Error::InvalidManifest {
+fn check_format(id: &str, head: &Head) -> Result<()> {
+    let bad = |reason: String| Error::InvalidManifest {
         id: id.to_string(),
-        reason: format!("format = {format:?}: must be porepatch/<major>[.<minor>]"),
+        reason,
+    };
+    let format = match &head.format {
+        Some(FormatString::Text(t)) => t.as_str(),
+        _ => return Err(bad("missing string field \"format\"".into())),
+    };
+    if !format.starts_with("porepatch/") {
+        return Err(bad(format!(
+            "format = {format:?}: must start with \"porepatch/\""
+        )));
+    }
+    let (major, _) = parse_format(format).ok_or_else(|| {
+        bad(format!(
+            "format = {format:?}: must be porepatch/<major>[.<minor>]"
+        ))
     })?;
     if major != FORMAT_MAJOR {
         return Err(Error::UnsupportedFormat {
@@ -556,21 +716,16 @@ fn check_format(id: &str, value: &Value) -> Result<()> {
             found: format.to_string(),
         });
     }
-    if let Some(features) = value.get("required_features").and_then(Value::as_array) {
-        for f in features {
-            let name = f.as_str().unwrap_or("<non-string>");
-            if !KNOWN_FEATURES.contains(&name) {
-                return Err(Error::UnknownFeature {
-                    id: id.to_string(),
-                    feature: name.to_string(),
-                    known: if KNOWN_FEATURES.is_empty() {
-                        "none".into()
-                    } else {
-                        KNOWN_FEATURES.join(", ")
-                    },
-                });
-            }
-        }
+    if let Some(name) = &head.required_features.unknown {
+        return Err(Error::UnknownFeature {
+            id: id.to_string(),
+            feature: name.clone(),
+            known: if KNOWN_FEATURES.is_empty() {
+                "none".into()
+            } else {
+                KNOWN_FEATURES.join(", ")
+            },
+        });
     }
     Ok(())
 }

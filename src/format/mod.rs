@@ -2,6 +2,7 @@
 
 pub mod id;
 pub mod jcs;
+mod jcs_check;
 pub mod manifest;
 mod parquet;
 pub mod shard;

@@ -5,7 +5,7 @@
 
 use super::id::{ObjectKind, TableKind};
 use super::parquet::{self, Column, Table};
-pub use super::parquet::{ColumnType, Strings, ROW_GROUP_ROWS};
+pub use super::parquet::{ColumnType, Strings, MAX_FOOTER_BYTES, ROW_GROUP_ROWS};
 use crate::error::{Error, Result};
 
 /// Whether a subject produced patches.
@@ -304,10 +304,23 @@ pub struct TableData {
     table: Table,
 }
 
-/// Decodes the bytes of table object `id` of `kind` (SPEC.md §4.0): canonical Parquet holding
-/// at least `kind`'s columns with their types (a later minor format may append columns).
-pub fn decode_table(id: &str, kind: TableKind, bytes: &[u8]) -> Result<TableData> {
-    let table = parquet::decode(bytes)
+/// Decodes the bytes of table object `id` of `kind` (SPEC.md §4.0): canonical Parquet whose
+/// schema starts with `kind`'s columns, in order, with their types (a later minor format may
+/// append columns after them: those are checked for the canonical layout but not decoded).
+/// `rows`, when given (the manifest's `rows`), must equal the table's rows; it is checked
+/// before any page is decoded. Memory is bounded by a small multiple of `bytes.len()`
+/// (SPEC.md §7).
+pub fn decode_table(
+    id: &str,
+    kind: TableKind,
+    bytes: &[u8],
+    rows: Option<u64>,
+) -> Result<TableData> {
+    let expected = parquet::Expected {
+        columns: table_schema(kind),
+        rows,
+    };
+    let table = parquet::decode(bytes, &expected)
         .map_err(|reason| Error::table(id, ObjectKind::Table(kind).as_str(), reason))?;
     let data = TableData {
         id: id.to_string(),

@@ -122,7 +122,8 @@ fn table(store: &Store, manifest: &Manifest, kind: TableKind) -> Result<Option<T
         Some(t.raw_size),
         crate::store::MAX_TABLE_BYTES,
     )?;
-    let data = decode_table(&t.id.to_hex(), kind, &bytes)?;
+    let data = decode_table(&t.id.to_hex(), kind, &bytes, Some(t.rows))?;
+    // decode_table checked the rows against the manifest; kept as a guard of that contract.
     if data.rows() as u64 != t.rows {
         return Err(Error::table(
             t.id.to_hex(),
@@ -507,7 +508,8 @@ impl Dataset {
     }
 
     /// Checks both indices of every pair are in range and `is_match` equals label equality
-    /// (SPEC.md §4.4), naming the table, row and values when not.
+    /// (SPEC.md §4.4), and the rows of `table:pairs_hard` are canonical (§4.5), naming the
+    /// table, row and values when not.
     fn check_pairs(&self, kind: TableKind, pairs: Vec<PairRow>) -> Result<Vec<PairRow>> {
         // The table was just read through the manifest, so it is present there.
         let id = self
@@ -516,7 +518,21 @@ impl Dataset {
             .get(kind)
             .map(|t| t.id.to_hex())
             .unwrap_or_default();
+        let canonical = kind == TableKind::PairsHard;
         for (row, p) in pairs.iter().enumerate() {
+            let ordered = p.patch_a < p.patch_b
+                && (row == 0
+                    || (pairs[row - 1].patch_a, pairs[row - 1].patch_b) < (p.patch_a, p.patch_b));
+            if canonical && !ordered {
+                return Err(Error::table(
+                    id,
+                    ObjectKind::Table(kind).to_string(),
+                    format!(
+                        "row {row}: ({}, {}) breaks the table's canonical rows (patch_a < patch_b, sorted by (patch_a, patch_b), unique; SPEC.md §4.5)",
+                        p.patch_a, p.patch_b
+                    ),
+                ));
+            }
             let worst = p.patch_a.max(p.patch_b) as usize;
             if worst >= self.len() {
                 return Err(Error::table(

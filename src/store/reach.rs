@@ -127,8 +127,9 @@ impl Store {
         Ok(())
     }
 
-    /// The names of every entry under `refs/` (valid or not; not the lock file).
-    pub(super) fn ref_names(&self) -> Result<Vec<String>> {
+    /// The entries under `refs/`, split by the ref-name rule (SPEC.md §2.5): the refs, sorted,
+    /// and the other names, which are not refs and are ignored (the lock file is not listed).
+    pub(super) fn ref_entries(&self) -> Result<(Vec<String>, Vec<String>)> {
         let mut names = Vec::new();
         if let Some(r) = self.remote_parts() {
             for meta in self.remote_list(r, "refs")? {
@@ -136,18 +137,21 @@ impl Store {
                     names.push(name.to_string());
                 }
             }
-            return Ok(names);
-        }
-        let dir = self.root.join("refs");
-        for entry in fs::read_dir(&dir).map_err(|e| Error::io(&dir, e))? {
-            let name = entry.map_err(|e| Error::io(&dir, e))?.file_name();
-            let name = name.to_string_lossy().to_string();
-            if name != ".lock" {
-                names.push(name);
+        } else {
+            let dir = self.root.join("refs");
+            for entry in fs::read_dir(&dir).map_err(|e| Error::io(&dir, e))? {
+                let name = entry.map_err(|e| Error::io(&dir, e))?.file_name();
+                let name = name.to_string_lossy().to_string();
+                if name != ".lock" {
+                    names.push(name);
+                }
             }
         }
         names.sort();
-        Ok(names)
+        let (refs, ignored) = names
+            .into_iter()
+            .partition(|n| super::check_ref_name(n).is_ok());
+        Ok((refs, ignored))
     }
 
     fn ref_roots(&self) -> Result<Vec<VersionId>> {
@@ -169,7 +173,7 @@ impl Store {
     /// problems `verify` reports).
     pub(crate) fn readable_versions(&self) -> Result<Vec<VersionId>> {
         let mut roots = Vec::new();
-        for name in self.ref_names()? {
+        for name in self.ref_entries()?.0 {
             // Bad refs are reported by verify itself; the good ones still get checked.
             if let Ok(Some(id)) = self.read_ref(&name) {
                 roots.push(id);

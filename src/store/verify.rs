@@ -36,6 +36,9 @@ pub struct VerifyReport {
     pub bytes: u64,
     /// Temp files left by interrupted writers (harmless; `gc` removes them).
     pub stale_temp_files: u64,
+    /// Entries under `refs/` whose names break the ref-name rule (SPEC.md §2.5): not refs, so
+    /// ignored (not problems), and listed so that a person can look at them.
+    pub ignored_ref_entries: Vec<String>,
     /// Everything found wrong; empty means the store verifies.
     pub problems: Vec<Problem>,
 }
@@ -55,7 +58,9 @@ impl Store {
         let mut problems = Vec::new();
         let mut expected = Marks::new();
         let mut roots = Vec::new();
-        for name in self.ref_names()? {
+        let (names, ignored) = self.ref_entries()?;
+        report.ignored_ref_entries = ignored;
+        for name in names {
             report.refs += 1;
             let problem = |p: String| Problem {
                 object: format!("refs/{name}"),

@@ -62,7 +62,8 @@ pub struct FaultProxy {
     pub requests: Arc<AtomicU64>,
     pub matched: Arc<AtomicU64>,
     pub faults: Arc<AtomicU64>,
-    /// `METHOD /path` of every request, in arrival order.
+    /// `METHOD /path` of every request, in arrival order, with ` [range]` after a request that
+    /// carries a Range header.
     pub log: Arc<Mutex<Vec<String>>>,
     stop: Arc<AtomicBool>,
 }
@@ -198,9 +199,16 @@ fn serve(
         .to_string();
     let mut words = line.split_whitespace();
     let method = words.next().unwrap_or("").to_string();
-    log.lock()
-        .unwrap()
-        .push(format!("{method} {}", words.next().unwrap_or("")));
+    // A resumed download (a Range request) is marked, so tests can count restarts and resumes.
+    let ranged = String::from_utf8_lossy(&head).lines().any(|l| {
+        l.split_once(':')
+            .is_some_and(|(k, _)| k.eq_ignore_ascii_case("range"))
+    });
+    log.lock().unwrap().push(format!(
+        "{method} {}{}",
+        words.next().unwrap_or(""),
+        if ranged { " [range]" } else { "" }
+    ));
     // The plan in force when the request arrived; numbering counts matching requests only.
     let plan = *plan.lock().unwrap();
     let fault = plan

@@ -295,10 +295,16 @@ fn run(cli: Cli) -> porepatch::Result<ExitCode> {
                 print_json(&serde_json::json!({
                     "ok": rep.is_ok(), "refs": rep.refs, "versions": rep.versions, "objects": rep.objects,
                     "bytes": rep.bytes, "stale_temp_files": rep.stale_temp_files, "problems": problems,
+                    "ignored_ref_entries": rep.ignored_ref_entries,
                 }));
             } else {
                 for p in &rep.problems {
                     println!("BAD  {} {}: {}", p.kind, p.object, p.problem);
+                }
+                for name in &rep.ignored_ref_entries {
+                    println!(
+                        "note: ignored {name:?} in refs/: not a ref name (1-128 of A-Z a-z 0-9 . _ -, not starting with '.' or '-'; SPEC.md §2.5)"
+                    );
                 }
                 println!(
                     "{}: {} refs, {} versions, {} objects ({:.1} MiB) checked, {} problems, {} stale temp files",

@@ -6,10 +6,13 @@
 //! data page (PLAIN values, RLE-run levels); the Thrift-compact footer with a fixed field set
 //! (no statistics, no key-value metadata, `created_by = "porepatch"`); its length; `PAR1`.
 
+mod footer;
 mod read;
 mod thrift;
 mod write;
 
+pub(crate) use footer::Expected;
+pub use footer::MAX_FOOTER_BYTES;
 pub(crate) use read::decode;
 pub(crate) use write::encode;
 
@@ -172,22 +175,6 @@ impl Column {
             Column::Float32(v) => v.len(),
             Column::Float64(v) => v.len(),
             Column::ListFloat64(v) => v.len(),
-        }
-    }
-
-    /// An empty column of `ty`.
-    fn empty(ty: ColumnType) -> Column {
-        match ty {
-            ColumnType::Utf8 => Column::Utf8(Strings::default()),
-            ColumnType::NullableUtf8 => Column::NullableUtf8(Vec::new()),
-            ColumnType::Bool => Column::Bool(Vec::new()),
-            ColumnType::UInt8 => Column::UInt8(Vec::new()),
-            ColumnType::UInt32 => Column::UInt32(Vec::new()),
-            ColumnType::Int32 => Column::Int32(Vec::new()),
-            ColumnType::UInt64 => Column::UInt64(Vec::new()),
-            ColumnType::Float32 => Column::Float32(Vec::new()),
-            ColumnType::Float64 => Column::Float64(Vec::new()),
-            ColumnType::ListFloat64 => Column::ListFloat64(Vec::new()),
         }
     }
 }

@@ -1,197 +1,162 @@
-//! The strict reader of canonical Parquet (SPEC.md §4.0): decodes what the layout allows, then
-//! re-encodes the values and requires the same bytes, so a table is accepted only in the one
-//! layout whose bytes (and so whose id) every writer reproduces.
+//! The strict reader of canonical Parquet (SPEC.md §4.0). It accepts a table only in the one
+//! layout whose bytes (and so whose id) every writer reproduces, and its memory is bounded by
+//! the bytes it verified:
+//!
+//! 1. the footer is read and checked whole before any page is decoded ([`super::footer`]): the
+//!    kind's columns first, in order, no name twice, `num_rows` as the manifest declares,
+//!    chunks tiling the file, and the footer's bytes equal to its canonical re-encoding;
+//! 2. every page header is compared with its canonical encoding and every page's size is
+//!    checked against its rows (a fixed-width column's page is exactly rows × width bytes, so
+//!    the rows are bounded by the file's bytes before anything is allocated for them);
+//! 3. the pages of the kind's columns are decoded, each checked for the canonical form as it
+//!    is read (maximal RLE runs, minimal varints, zero padding, nothing after the values);
+//!    appended columns get the same checks and are never decoded into memory.
 
-use super::thrift::{read_struct, Value};
-use super::write::{
-    encode_with_capacity, BOOLEAN, BYTE_ARRAY, DOUBLE, FLOAT, INT32, INT64, OPTIONAL, REPEATED,
-    REQUIRED,
-};
-use super::{Column, ColumnType, Table, ROW_GROUP_ROWS};
+use super::footer::{self, Expected, Footer};
+use super::write::page_header;
+use super::{Column, ColumnType, Table};
 
-/// Decodes a canonical Parquet file. The error says which part broke which rule.
-pub(crate) fn decode(bytes: &[u8]) -> Result<Table, String> {
+/// Decodes the kind's columns of a canonical Parquet file. The error says which part broke
+/// which rule.
+pub(crate) fn decode(bytes: &[u8], expected: &Expected) -> Result<Table, String> {
     let len = bytes.len();
     if len < 12 || &bytes[..4] != b"PAR1" || &bytes[len - 4..] != b"PAR1" {
         return Err(format!(
             "{len} bytes without PAR1 at both ends: not a Parquet file (truncated?)"
         ));
     }
-    // Invariant: len >= 12, so the 4 bytes before the trailing magic exist.
-    let meta_len = u32::from_le_bytes(bytes[len - 8..len - 4].try_into().expect("4 bytes"));
-    let meta_start = (len - 8)
-        .checked_sub(meta_len as usize)
-        .filter(|&s| s >= 4)
-        .ok_or_else(|| format!("footer length {meta_len} exceeds the file ({len} bytes)"))?;
-    let mut pos = meta_start;
-    let meta = read_struct(&bytes[..len - 8], &mut pos).map_err(|e| format!("footer: {e}"))?;
-    if pos != len - 8 {
-        return Err(format!(
-            "footer: {} bytes after the metadata",
-            len - 8 - pos
-        ));
+    let footer = footer::read(bytes, expected)?;
+    let pages = pages(bytes, &footer)?;
+    let width = footer.columns.len();
+    let mut columns: Vec<Column> = expected
+        .columns
+        .iter()
+        .map(|(_, ty)| Column::with_capacity(*ty, footer.rows))
+        .collect();
+    for (i, (data, chunk)) in pages.iter().zip(&footer.chunks).enumerate() {
+        let (g, c) = (i / width, i % width);
+        let (name, ty) = footer.columns[c];
+        Page { data, pos: 0 }
+            .decode(
+                ty,
+                footer.group_rows(g),
+                chunk.num_values,
+                columns.get_mut(c),
+            )
+            .map_err(|e| format!("row group {g}, column {name:?}: {e}"))?;
     }
-    let schema = columns_of(&meta)?;
-    let total_rows = nonneg(meta.int(3), "num_rows")?;
-    if total_rows > u64::from(u32::MAX) {
-        return Err(format!("num_rows {total_rows} exceeds 2^32 - 1"));
-    }
-    let mut columns: Vec<Column> = schema.iter().map(|(_, ty)| Column::empty(*ty)).collect();
-    let groups = meta.list(4).ok_or("footer: no row_groups list")?;
-    let mut rows_seen = 0u64;
-    for (g, group) in groups.iter().enumerate() {
-        let rows = nonneg(group.int(3), "row group num_rows")?;
-        if rows == 0 || rows > ROW_GROUP_ROWS as u64 {
-            return Err(format!("row group {g}: {rows} rows (1 to 2^20 allowed)"));
+    Ok(Table {
+        columns: expected
+            .columns
+            .iter()
+            .map(|(n, _)| n.to_string())
+            .zip(columns)
+            .collect(),
+    })
+}
+
+/// The page data of every chunk, after checking each page header is canonical and each page's
+/// size fits its rows.
+fn pages<'a>(bytes: &'a [u8], footer: &Footer) -> Result<Vec<&'a [u8]>, String> {
+    let width = footer.columns.len();
+    footer
+        .chunks
+        .iter()
+        .enumerate()
+        .map(|(i, chunk)| {
+            let (g, c) = (i / width, i % width);
+            let (name, ty) = footer.columns[c];
+            // Invariant: footer::read checked every chunk lies inside the file.
+            let chunk_bytes = &bytes[chunk.offset..chunk.offset + chunk.size];
+            page(chunk_bytes, ty, footer.group_rows(g), chunk.num_values)
+                .map_err(|e| format!("row group {g}, column {name:?}: {e}"))
+        })
+        .collect()
+}
+
+/// The data of the one page a chunk holds: its header must be the canonical header of the
+/// rest of the chunk, and the data's size must fit `rows` values of `ty`.
+fn page(chunk: &[u8], ty: ColumnType, rows: usize, entries: usize) -> Result<&[u8], String> {
+    // A canonical header is at most 34 bytes (six varints); search the few lengths it can have.
+    let fits = (1..=40.min(chunk.len())).find_map(|header_len| {
+        let header = page_header(chunk.len() - header_len, entries).ok()?;
+        (header.len() == header_len && chunk[..header_len] == header[..]).then_some(header_len)
+    });
+    let header_len = fits.ok_or_else(|| {
+        format!(
+            "the page header is not the canonical header of a {}-byte chunk holding {entries} values (the canonical table layout of SPEC.md §4.0)",
+            chunk.len()
+        )
+    })?;
+    let data = &chunk[header_len..];
+    check_size(ty, rows, entries, data.len())?;
+    Ok(data)
+}
+
+/// A fixed-width column's page is exactly its values; other columns need at least their
+/// levels' or lengths' bytes. Checked before any value is decoded.
+fn check_size(ty: ColumnType, rows: usize, entries: usize, len: usize) -> Result<(), String> {
+    let exact = match ty {
+        ColumnType::Bool => Some(rows.div_ceil(8)),
+        ColumnType::UInt8 | ColumnType::UInt32 | ColumnType::Int32 | ColumnType::Float32 => {
+            rows.checked_mul(4)
         }
-        rows_seen += rows;
-        let chunks = group.list(1).ok_or("row group without columns")?;
-        if chunks.len() != schema.len() {
+        ColumnType::UInt64 | ColumnType::Float64 => rows.checked_mul(8),
+        ColumnType::Utf8 | ColumnType::NullableUtf8 | ColumnType::ListFloat64 => None,
+    };
+    if let Some(want) = exact {
+        if len != want {
             return Err(format!(
-                "row group {g}: {} column chunks for {} columns",
-                chunks.len(),
-                schema.len()
+                "a page of {len} bytes for {rows} {} values ({want} bytes)",
+                ty.name()
             ));
         }
-        for (c, chunk) in chunks.iter().enumerate() {
-            let (name, ty) = &schema[c];
-            read_chunk(bytes, chunk, *ty, rows as usize, &mut columns[c])
-                .map_err(|e| format!("row group {g}, column {name:?}: {e}"))?;
-        }
     }
-    if rows_seen != total_rows {
-        return Err(format!(
-            "row groups hold {rows_seen} rows, num_rows says {total_rows}"
-        ));
-    }
-    let table = Table {
-        columns: schema.into_iter().map(|(n, _)| n).zip(columns).collect(),
+    let min = match ty {
+        ColumnType::Utf8 => rows.saturating_mul(4),
+        _ => 0,
     };
-    check_canonical(bytes, &table)?;
-    Ok(table)
-}
-
-fn nonneg(v: Option<i64>, what: &str) -> Result<u64, String> {
-    v.and_then(|v| u64::try_from(v).ok())
-        .ok_or_else(|| format!("{what} missing or negative"))
-}
-
-fn check_canonical(bytes: &[u8], table: &Table) -> Result<(), String> {
-    let canonical = encode_with_capacity(table, bytes.len())?;
-    if canonical != bytes {
-        let at = crate::format::first_difference(&canonical, bytes);
+    let entries_ok = match ty {
+        // One entry per row, plus one per 8-byte item.
+        ColumnType::ListFloat64 => entries >= rows && entries - rows <= len / 8,
+        _ => entries == rows,
+    };
+    if len < min || !entries_ok {
         return Err(format!(
-            "not in the canonical table layout of SPEC.md §4.0: re-encoding its values gives {} bytes, first differing at byte {at} of {}",
-            canonical.len(),
-            bytes.len()
+            "{entries} values in a page of {len} bytes for {rows} rows"
         ));
     }
     Ok(())
 }
 
-/// The top-level columns of the schema with their types.
-fn columns_of(meta: &Value) -> Result<Vec<(String, ColumnType)>, String> {
-    let elements = meta.list(2).ok_or("footer: no schema")?;
-    let root = elements.first().ok_or("footer: empty schema")?;
-    let n = nonneg(root.int(5), "schema root num_children")? as usize;
-    let mut out = Vec::new();
-    let mut i = 1;
-    while out.len() < n {
-        let e = elements
-            .get(i)
-            .ok_or_else(|| format!("schema: {n} columns declared, {} found", out.len()))?;
-        let name = e
-            .binary(4)
-            .and_then(|b| std::str::from_utf8(b).ok())
-            .ok_or_else(|| format!("schema element {i}: no UTF-8 name"))?
-            .to_string();
-        let (ty, used) = if e.field(5).is_some() {
-            (list_type(&elements[i..], &name)?, 3)
-        } else {
-            (leaf_type(e, &name)?, 1)
-        };
-        out.push((name, ty));
-        i += used;
-    }
-    if i != elements.len() {
-        return Err(format!(
-            "schema: {} elements after the columns",
-            elements.len() - i
-        ));
-    }
-    Ok(out)
-}
-
-fn leaf_type(e: &Value, name: &str) -> Result<ColumnType, String> {
-    let physical = e.int(1).unwrap_or(-1);
-    let repetition = e.int(3).unwrap_or(-1);
-    let converted = e.int(6);
-    let ty = match (physical as i32, repetition as i32, converted) {
-        (BYTE_ARRAY, REQUIRED, Some(0)) => ColumnType::Utf8,
-        (BYTE_ARRAY, OPTIONAL, Some(0)) => ColumnType::NullableUtf8,
-        (BOOLEAN, REQUIRED, None) => ColumnType::Bool,
-        (INT32, REQUIRED, Some(11)) => ColumnType::UInt8,
-        (INT32, REQUIRED, Some(13)) => ColumnType::UInt32,
-        (INT32, REQUIRED, None) => ColumnType::Int32,
-        (INT64, REQUIRED, Some(14)) => ColumnType::UInt64,
-        (FLOAT, REQUIRED, None) => ColumnType::Float32,
-        (DOUBLE, REQUIRED, None) => ColumnType::Float64,
-        _ => {
-            return Err(format!(
-                "column {name:?}: physical type {physical}, repetition {repetition}, converted type {converted:?} is not a column type of the format"
-            ))
+impl Column {
+    /// An empty column of `ty` with room for `rows` values (bounded: the footer checks tie the
+    /// rows to the bytes of the file's fixed-width pages).
+    fn with_capacity(ty: ColumnType, rows: usize) -> Column {
+        match ty {
+            ColumnType::Utf8 => Column::Utf8(super::Strings::default()),
+            ColumnType::NullableUtf8 => Column::NullableUtf8(Vec::with_capacity(rows)),
+            ColumnType::Bool => Column::Bool(Vec::with_capacity(rows)),
+            ColumnType::UInt8 => Column::UInt8(Vec::with_capacity(rows)),
+            ColumnType::UInt32 => Column::UInt32(Vec::with_capacity(rows)),
+            ColumnType::Int32 => Column::Int32(Vec::with_capacity(rows)),
+            ColumnType::UInt64 => Column::UInt64(Vec::with_capacity(rows)),
+            ColumnType::Float32 => Column::Float32(Vec::with_capacity(rows)),
+            ColumnType::Float64 => Column::Float64(Vec::with_capacity(rows)),
+            ColumnType::ListFloat64 => Column::ListFloat64(Vec::with_capacity(rows)),
         }
-    };
-    Ok(ty)
-}
-
-/// `required group <name> (LIST) { repeated group list { optional double item } }`.
-fn list_type(elements: &[Value], name: &str) -> Result<ColumnType, String> {
-    let shape = elements.len() >= 3
-        && elements[0].int(3) == Some(i64::from(REQUIRED))
-        && elements[0].int(5) == Some(1)
-        && elements[1].int(3) == Some(i64::from(REPEATED))
-        && elements[1].int(5) == Some(1)
-        && elements[2].int(1) == Some(i64::from(DOUBLE))
-        && elements[2].int(3) == Some(i64::from(OPTIONAL))
-        && elements[2].field(5).is_none();
-    if !shape {
-        return Err(format!(
-            "column {name:?}: a group that is not the format's list<float64> shape"
-        ));
     }
-    Ok(ColumnType::ListFloat64)
 }
 
-fn read_chunk(
-    bytes: &[u8],
-    chunk: &Value,
+/// Checks a page of `rows` values of `ty` as an appended column's page is checked (for tests).
+#[cfg(test)]
+pub(super) fn check_page(
+    data: &[u8],
     ty: ColumnType,
     rows: usize,
-    column: &mut Column,
+    entries: usize,
 ) -> Result<(), String> {
-    let meta = chunk.field(3).ok_or("no column metadata")?;
-    let offset = nonneg(meta.int(9), "data_page_offset")? as usize;
-    let mut pos = offset;
-    let header = read_struct(bytes, &mut pos).map_err(|e| format!("page header: {e}"))?;
-    let page_size = nonneg(header.int(3), "compressed_page_size")? as usize;
-    let data = pos
-        .checked_add(page_size)
-        .and_then(|end| bytes.get(pos..end))
-        .ok_or_else(|| format!("page of {page_size} bytes at {pos} runs past the file"))?;
-    let data_header = header.field(5).ok_or("not a v1 data page")?;
-    let entries = nonneg(data_header.int(1), "page num_values")? as usize;
-    // Bound the decoded entries before allocating: one per row, plus one per 8-byte list item.
-    let bound = rows
-        + if ty == ColumnType::ListFloat64 {
-            data.len() / 8
-        } else {
-            0
-        };
-    if entries > bound || (ty != ColumnType::ListFloat64 && entries != rows) {
-        return Err(format!("{entries} values in a page of {rows} rows"));
-    }
-    Page { data, pos: 0 }.decode(ty, rows, entries, column)
+    Page { data, pos: 0 }.decode(ty, rows, entries, None)
 }
 
 /// A cursor over one page's bytes.
@@ -225,50 +190,27 @@ impl<'a> Page<'a> {
         ))
     }
 
-    fn array<const N: usize>(&mut self) -> Result<[u8; N], String> {
-        // Invariant: `take(N)` returns N bytes.
-        Ok(self.take(N)?.try_into().expect("N bytes"))
+    fn f64(&mut self) -> Result<f64, String> {
+        // Invariant: `take(8)` returns 8 bytes.
+        Ok(f64::from_le_bytes(
+            self.take(8)?.try_into().expect("8 bytes"),
+        ))
     }
 
-    /// `n` levels: a 4-byte length, then RLE runs (bit-packed runs are not canonical).
-    fn levels(&mut self, n: usize) -> Result<Vec<u8>, String> {
+    /// The runs of `n` levels, each at most `max`: a 4-byte length, then the runs' bytes.
+    fn levels(&mut self, n: usize, max: u8) -> Result<Runs<'a>, String> {
         let len = self.u32()? as usize;
-        let mut runs = Page {
-            data: self.take(len)?,
-            pos: 0,
-        };
-        let mut out = Vec::with_capacity(n);
-        while runs.pos < runs.data.len() {
-            let header = runs.varint()?;
-            if header & 1 == 1 {
-                return Err("bit-packed levels (the format writes RLE runs only)".into());
-            }
-            let run = usize::try_from(header >> 1).unwrap_or(usize::MAX);
-            if run == 0 || run > n - out.len() {
-                return Err(format!(
-                    "a level run of {run} with {} levels left",
-                    n - out.len()
-                ));
-            }
-            let level = runs.take(1)?[0];
-            out.resize(out.len() + run, level);
-        }
-        if out.len() != n {
-            return Err(format!("{} levels, expected {n}", out.len()));
-        }
-        Ok(out)
-    }
-
-    fn varint(&mut self) -> Result<u64, String> {
-        let mut v = 0u64;
-        for shift in (0..64).step_by(7) {
-            let b = self.take(1)?[0];
-            v |= u64::from(b & 0x7F) << shift;
-            if b & 0x80 == 0 {
-                return Ok(v);
-            }
-        }
-        Err("a varint longer than 64 bits".into())
+        Ok(Runs {
+            page: Page {
+                data: self.take(len)?,
+                pos: 0,
+            },
+            left: n,
+            max,
+            previous: None,
+            run: 0,
+            level: 0,
+        })
     }
 
     fn str(&mut self) -> Result<&'a str, String> {
@@ -277,49 +219,49 @@ impl<'a> Page<'a> {
         std::str::from_utf8(raw).map_err(|_| "a string that is not UTF-8".to_string())
     }
 
+    /// Decodes (`out` given) or only checks (an appended column) the page's values.
     fn decode(
         mut self,
         ty: ColumnType,
         rows: usize,
         entries: usize,
-        column: &mut Column,
+        out: Option<&mut Column>,
     ) -> Result<(), String> {
-        // Appends `rows` little-endian values of `$n` bytes, converted by `$from`, to `$v`:
-        // one bounds check for the whole run, then a loop the compiler vectorizes.
-        macro_rules! fixed {
-            ($v:expr, $n:literal, $from:expr) => {{
-                let bytes = self.take(rows.checked_mul($n).ok_or("page too large")?)?;
-                $v.reserve(rows);
-                // Invariant: `chunks_exact($n)` yields slices of exactly $n bytes.
-                $v.extend(
-                    bytes
-                        .chunks_exact($n)
-                        .map(|c| $from(c.try_into().expect("n bytes"))),
-                );
-            }};
-        }
-        match column {
-            Column::Utf8(v) => {
+        match (ty, out) {
+            (ColumnType::Utf8, Some(Column::Utf8(v))) => {
                 // Each value takes at least its 4-byte length: the page bounds the count.
                 v.reserve(rows.min(self.data.len() / 4), self.data.len());
                 for _ in 0..rows {
                     v.push(self.str()?);
                 }
             }
-            Column::NullableUtf8(v) => {
-                for def in self.levels(rows)? {
-                    v.push(match def {
-                        0 => None,
-                        1 => Some(self.str()?.to_string()),
-                        d => return Err(format!("definition level {d} > 1")),
-                    });
+            (ColumnType::Utf8, None) => {
+                for _ in 0..rows {
+                    self.str()?;
                 }
             }
-            Column::Bool(v) => {
-                let bits = self.take(rows.div_ceil(8))?;
-                v.extend((0..rows).map(|i| bits[i / 8] >> (i % 8) & 1 == 1));
+            (ColumnType::NullableUtf8, mut v) => {
+                let mut runs = self.levels(rows, 1)?;
+                while let Some((run, level)) = runs.next_run()? {
+                    for _ in 0..run {
+                        let value = if level == 1 { Some(self.str()?) } else { None };
+                        if let Some(Column::NullableUtf8(v)) = v.as_deref_mut() {
+                            v.push(value.map(str::to_string));
+                        }
+                    }
+                }
+                runs.finish()?;
             }
-            Column::UInt8(v) => {
+            (ColumnType::Bool, v) => {
+                let bits = self.take(rows.div_ceil(8))?;
+                if !rows.is_multiple_of(8) && bits[rows / 8] >> (rows % 8) != 0 {
+                    return Err("nonzero padding bits after the last bool".into());
+                }
+                if let Some(Column::Bool(v)) = v {
+                    v.extend((0..rows).map(|i| bits[i / 8] >> (i % 8) & 1 == 1));
+                }
+            }
+            (ColumnType::UInt8, v) => {
                 // Stored as INT32: every value must fit 8 bits.
                 let bytes = self.take(rows.checked_mul(4).ok_or("page too large")?)?;
                 if let Some(c) = bytes.chunks_exact(4).find(|c| c[1..] != [0, 0, 0]) {
@@ -327,14 +269,45 @@ impl<'a> Page<'a> {
                     let x = u32::from_le_bytes(c.try_into().expect("4 bytes"));
                     return Err(format!("uint8 value {x} exceeds 255"));
                 }
-                v.extend(bytes.chunks_exact(4).map(|c| c[0]));
+                if let Some(Column::UInt8(v)) = v {
+                    v.extend(bytes.chunks_exact(4).map(|c| c[0]));
+                }
             }
-            Column::UInt32(v) => fixed!(v, 4, u32::from_le_bytes),
-            Column::Int32(v) => fixed!(v, 4, i32::from_le_bytes),
-            Column::UInt64(v) => fixed!(v, 8, u64::from_le_bytes),
-            Column::Float32(v) => fixed!(v, 4, f32::from_le_bytes),
-            Column::Float64(v) => fixed!(v, 8, f64::from_le_bytes),
-            Column::ListFloat64(v) => self.lists(rows, entries, v)?,
+            (ColumnType::UInt32, Some(Column::UInt32(v))) => {
+                self.fixed(rows, v, u32::from_le_bytes)?
+            }
+            (ColumnType::Int32, Some(Column::Int32(v))) => {
+                self.fixed(rows, v, i32::from_le_bytes)?
+            }
+            (ColumnType::UInt64, Some(Column::UInt64(v))) => {
+                self.fixed(rows, v, u64::from_le_bytes)?
+            }
+            (ColumnType::Float32, Some(Column::Float32(v))) => {
+                self.fixed(rows, v, f32::from_le_bytes)?
+            }
+            (ColumnType::Float64, Some(Column::Float64(v))) => {
+                self.fixed(rows, v, f64::from_le_bytes)?
+            }
+            // Any bits are a canonical value; check_size checked the page holds exactly `rows`.
+            (ColumnType::UInt32 | ColumnType::Int32 | ColumnType::Float32, None) => {
+                self.take(rows * 4).map(|_| ())?
+            }
+            (ColumnType::UInt64 | ColumnType::Float64, None) => self.take(rows * 8).map(|_| ())?,
+            (ColumnType::ListFloat64, v) => {
+                let lists = match v {
+                    Some(Column::ListFloat64(v)) => Some(v),
+                    _ => None,
+                };
+                self.lists(rows, entries, lists)?
+            }
+            (ty, Some(c)) => {
+                // Invariant: `decode` builds each column with its own type.
+                unreachable!(
+                    "a {} page for a {} column",
+                    ty.name(),
+                    c.column_type().name()
+                )
+            }
         }
         if self.pos != self.data.len() {
             return Err(format!(
@@ -346,25 +319,152 @@ impl<'a> Page<'a> {
         Ok(())
     }
 
-    fn lists(&mut self, rows: usize, entries: usize, v: &mut Vec<Vec<f64>>) -> Result<(), String> {
-        let reps = self.levels(entries)?;
-        let defs = self.levels(entries)?;
-        let start = v.len();
-        for (i, (&rep, &def)) in reps.iter().zip(&defs).enumerate() {
+    /// Appends `rows` little-endian values of `N` bytes: one bounds check for the whole run,
+    /// then a loop the compiler vectorizes.
+    fn fixed<T, const N: usize>(
+        &mut self,
+        rows: usize,
+        v: &mut Vec<T>,
+        from: fn([u8; N]) -> T,
+    ) -> Result<(), String> {
+        let bytes = self.take(rows.checked_mul(N).ok_or("page too large")?)?;
+        v.reserve(rows);
+        // Invariant: `chunks_exact(N)` yields slices of exactly N bytes.
+        v.extend(
+            bytes
+                .chunks_exact(N)
+                .map(|c| from(c.try_into().expect("N bytes"))),
+        );
+        Ok(())
+    }
+
+    /// A `list<float64>` page: repetition and definition levels walked together, items read as
+    /// their entries come.
+    fn lists(
+        &mut self,
+        rows: usize,
+        entries: usize,
+        mut out: Option<&mut Vec<Vec<f64>>>,
+    ) -> Result<(), String> {
+        let mut reps = self.levels(entries, 1)?;
+        let mut defs = self.levels(entries, 2)?;
+        let (mut lists, mut open) = (0usize, false);
+        for i in 0..entries {
+            let (rep, def) = (reps.next_level()?, defs.next_level()?);
             match (rep, def) {
-                (0, 0) => v.push(Vec::new()),
-                (0, 2) => v.push(vec![f64::from_le_bytes(self.array()?)]),
-                (1, 2) if v.len() > start && !v[v.len() - 1].is_empty() => {
-                    let x = f64::from_le_bytes(self.array()?);
-                    // Invariant: the guard checked that a non-empty list is open.
-                    v.last_mut().expect("open list").push(x);
+                (0, 0) => {
+                    lists += 1;
+                    open = false;
+                    if let Some(v) = out.as_deref_mut() {
+                        v.push(Vec::new());
+                    }
+                }
+                (0, 2) => {
+                    lists += 1;
+                    open = true;
+                    let x = self.f64()?;
+                    if let Some(v) = out.as_deref_mut() {
+                        v.push(vec![x]);
+                    }
+                }
+                (1, 2) if open => {
+                    let x = self.f64()?;
+                    if let Some(v) = out.as_deref_mut() {
+                        // Invariant: `open` is set only after a list was pushed.
+                        v.last_mut().expect("open list").push(x);
+                    }
                 }
                 _ => return Err(format!("level entry {i}: repetition {rep}, definition {def} (null items and nested lists are not allowed)")),
             }
         }
-        if v.len() - start != rows {
-            return Err(format!("{} lists, expected {rows}", v.len() - start));
+        reps.finish()?;
+        defs.finish()?;
+        if lists != rows {
+            return Err(format!("{lists} lists, expected {rows}"));
         }
         Ok(())
+    }
+}
+
+/// The RLE runs of one level stream, checked for the canonical form as they are read: every
+/// run maximal (a run's level differs from the previous run's), at least 1 long, its varint
+/// minimal, its level at most `max`, and exactly the expected number of levels in all.
+struct Runs<'a> {
+    page: Page<'a>,
+    /// Levels not yet handed out (by runs or one at a time).
+    left: usize,
+    max: u8,
+    previous: Option<u8>,
+    /// What is left of the current run (for `next_level`) and its level.
+    run: usize,
+    level: u8,
+}
+
+impl Runs<'_> {
+    /// The next whole run: `(length, level)`, or `None` after the last.
+    fn next_run(&mut self) -> Result<Option<(usize, u8)>, String> {
+        if self.page.pos == self.page.data.len() {
+            return Ok(None);
+        }
+        let header = self.varint()?;
+        if header & 1 == 1 {
+            return Err("bit-packed levels (the format writes RLE runs only)".into());
+        }
+        let run = usize::try_from(header >> 1).unwrap_or(usize::MAX);
+        if run == 0 || run > self.left {
+            return Err(format!(
+                "a level run of {run} with {} levels left",
+                self.left
+            ));
+        }
+        let level = self.page.take(1)?[0];
+        if level > self.max {
+            return Err(format!("level {level} exceeds {}", self.max));
+        }
+        if self.previous == Some(level) {
+            return Err(format!(
+                "two runs of level {level} in a row (the format writes maximal runs)"
+            ));
+        }
+        self.previous = Some(level);
+        self.left -= run;
+        Ok(Some((run, level)))
+    }
+
+    /// The next single level (for walking two streams together).
+    fn next_level(&mut self) -> Result<u8, String> {
+        if self.run == 0 {
+            let (run, level) = self.next_run()?.ok_or("fewer levels than values")?;
+            (self.run, self.level) = (run, level);
+        }
+        self.run -= 1;
+        Ok(self.level)
+    }
+
+    /// Checks every level was read and nothing follows the runs.
+    fn finish(mut self) -> Result<(), String> {
+        if self.run != 0 || self.next_run()?.is_some() || self.left != 0 {
+            return Err(format!(
+                "{} levels missing or left over",
+                self.left + self.run
+            ));
+        }
+        Ok(())
+    }
+
+    /// A minimal unsigned LEB128 varint (no redundant trailing zero groups).
+    fn varint(&mut self) -> Result<u64, String> {
+        let mut v = 0u64;
+        for (i, shift) in (0..64).step_by(7).enumerate() {
+            let b = self.page.take(1)?[0];
+            v |= u64::from(b & 0x7F) << shift;
+            if b & 0x80 == 0 {
+                if i > 0 && b == 0 {
+                    return Err("a varint with a redundant zero group".into());
+                }
+                return Ok(v);
+            }
+        }
+        Err("a varint longer than 64 bits".into())
     }
 }

@@ -8,11 +8,8 @@ pub(super) const BYTE: u8 = 3;
 pub(super) const I16: u8 = 4;
 pub(super) const I32: u8 = 5;
 pub(super) const I64: u8 = 6;
-pub(super) const DOUBLE: u8 = 7;
 pub(super) const BINARY: u8 = 8;
 pub(super) const LIST: u8 = 9;
-pub(super) const SET: u8 = 10;
-pub(super) const MAP: u8 = 11;
 pub(super) const STRUCT: u8 = 12;
 
 /// Nesting the reader accepts (Parquet's own metadata nests at most 6 deep).
@@ -120,65 +117,37 @@ impl Writer {
     }
 }
 
-/// A decoded compact-protocol value. Integers of every width are widened to `i64`.
-#[derive(Clone, Debug, PartialEq)]
-pub(super) enum Value {
-    Bool(bool),
-    Int(i64),
-    Double(f64),
-    Binary(Vec<u8>),
-    List(Vec<Value>),
-    /// (field id, value) in the order read.
-    Struct(Vec<(i16, Value)>),
-}
-
-impl Value {
-    /// The field `id` of a struct.
-    pub(super) fn field(&self, id: i16) -> Option<&Value> {
-        match self {
-            Value::Struct(fields) => fields.iter().find(|(f, _)| *f == id).map(|(_, v)| v),
-            _ => None,
-        }
-    }
-
-    pub(super) fn int(&self, id: i16) -> Option<i64> {
-        match self.field(id) {
-            Some(Value::Int(v)) => Some(*v),
-            _ => None,
-        }
-    }
-
-    pub(super) fn binary(&self, id: i16) -> Option<&[u8]> {
-        match self.field(id) {
-            Some(Value::Binary(v)) => Some(v),
-            _ => None,
-        }
-    }
-
-    pub(super) fn list(&self, id: i16) -> Option<&[Value]> {
-        match self.field(id) {
-            Some(Value::List(v)) => Some(v),
-            _ => None,
-        }
-    }
-}
-
-/// Reads one struct from `bytes[*pos..]`, advancing `pos`. Every length is checked against the
-/// bytes left before anything is allocated, and nesting is bounded, so hostile input costs at
-/// most linear time and memory.
-pub(super) fn read_struct(bytes: &[u8], pos: &mut usize) -> Result<Value, String> {
-    Reader { bytes, pos: *pos }.read_struct(0).map(|(v, end)| {
-        *pos = end;
-        v
-    })
-}
-
-struct Reader<'a> {
+/// A pull reader of compact-protocol bytes: it hands out one field header, integer, binary or
+/// list header at a time and builds no value tree, so reading hostile metadata allocates
+/// nothing (the caller keeps only the typed fields it expects). Every length is checked against
+/// the bytes left and nesting is bounded.
+pub(super) struct Reader<'a> {
     bytes: &'a [u8],
     pos: usize,
+    /// Field ids of the open structs, innermost last.
+    last_field: Vec<i16>,
 }
 
-impl Reader<'_> {
+impl<'a> Reader<'a> {
+    /// A reader of `bytes[pos..]`.
+    pub(super) fn new(bytes: &'a [u8], pos: usize) -> Self {
+        Reader {
+            bytes,
+            pos,
+            last_field: Vec::new(),
+        }
+    }
+
+    /// The offset of the next unread byte.
+    pub(super) fn pos(&self) -> usize {
+        self.pos
+    }
+
+    /// Bytes not yet read.
+    pub(super) fn remaining(&self) -> usize {
+        self.bytes.len() - self.pos
+    }
+
     fn byte(&mut self) -> Result<u8, String> {
         let b = *self
             .bytes
@@ -211,107 +180,111 @@ impl Reader<'_> {
         Ok((v >> 1) as i64 ^ -((v & 1) as i64))
     }
 
-    fn len(&mut self, min_bytes_each: usize) -> Result<usize, String> {
+    /// Opens a struct: the top-level one, or the value of a struct field or list element.
+    pub(super) fn begin(&mut self) -> Result<(), String> {
+        if self.last_field.len() >= MAX_DEPTH {
+            return Err(format!("thrift: nested deeper than {MAX_DEPTH}"));
+        }
+        self.last_field.push(0);
+        Ok(())
+    }
+
+    /// The next field header of the innermost open struct: `(id, type)`, or `None` at its stop
+    /// byte (which closes the struct).
+    pub(super) fn field(&mut self) -> Result<Option<(i16, u8)>, String> {
+        let header = self.byte()?;
+        if header == 0 {
+            self.last_field.pop();
+            return Ok(None);
+        }
+        // Invariant: fields are read only inside a struct opened with `begin`.
+        let last = *self
+            .last_field
+            .last()
+            .expect("thrift field outside a struct");
+        let delta = header >> 4;
+        let id = if delta == 0 {
+            i16::try_from(self.zigzag()?).map_err(|_| "thrift: field id beyond i16".to_string())?
+        } else {
+            last.checked_add(i16::from(delta))
+                .ok_or_else(|| "thrift: field id beyond i16".to_string())?
+        };
+        if id <= last {
+            return Err(format!(
+                "thrift: field {id} after field {last} (fields are written in increasing order)"
+            ));
+        }
+        // Invariant: checked above that a struct is open.
+        *self.last_field.last_mut().expect("open struct") = id;
+        Ok(Some((id, header & 0x0F)))
+    }
+
+    /// An integer value of a field or list element of compact type `kind`.
+    pub(super) fn int(&mut self, kind: u8) -> Result<i64, String> {
+        match kind {
+            BYTE => Ok(i64::from(self.byte()? as i8)),
+            I16 | I32 | I64 => self.zigzag(),
+            other => Err(format!(
+                "thrift: type {other} at byte {} where an integer belongs",
+                self.pos
+            )),
+        }
+    }
+
+    /// A binary value (borrowed from the input) of compact type `kind`.
+    pub(super) fn binary(&mut self, kind: u8) -> Result<&'a [u8], String> {
+        if kind != BINARY {
+            return Err(format!(
+                "thrift: type {kind} at byte {} where a binary belongs",
+                self.pos
+            ));
+        }
         let at = self.pos;
         let n = self.varint()?;
         let left = self.bytes.len() - self.pos;
-        usize::try_from(n)
+        let n = usize::try_from(n)
             .ok()
-            .filter(|&n| n.saturating_mul(min_bytes_each) <= left)
-            .ok_or_else(|| format!("thrift: length {n} at byte {at} exceeds the {left} bytes left"))
+            .filter(|&n| n <= left)
+            .ok_or_else(|| {
+                format!("thrift: length {n} at byte {at} exceeds the {left} bytes left")
+            })?;
+        let v = &self.bytes[self.pos..self.pos + n];
+        self.pos += n;
+        Ok(v)
     }
 
-    fn value(&mut self, kind: u8, depth: usize) -> Result<Value, String> {
-        Ok(match kind {
-            BOOL_TRUE => Value::Bool(true),
-            BOOL_FALSE => Value::Bool(false),
-            BYTE => Value::Int(i64::from(self.byte()? as i8)),
-            I16 | I32 | I64 => Value::Int(self.zigzag()?),
-            DOUBLE => {
-                let end = self.pos + 8;
-                let raw = self
-                    .bytes
-                    .get(self.pos..end)
-                    .ok_or_else(|| format!("thrift: truncated double at byte {}", self.pos))?;
-                self.pos = end;
-                // Invariant: the slice is 8 bytes long.
-                Value::Double(f64::from_le_bytes(raw.try_into().expect("8 bytes")))
-            }
-            BINARY => {
-                let n = self.len(1)?;
-                let v = self.bytes[self.pos..self.pos + n].to_vec();
-                self.pos += n;
-                Value::Binary(v)
-            }
-            LIST | SET => self.list(depth)?,
-            STRUCT => {
-                let (v, end) = Reader {
-                    bytes: self.bytes,
-                    pos: self.pos,
-                }
-                .read_struct(depth + 1)?;
-                self.pos = end;
-                v
-            }
-            MAP => {
-                return Err(format!(
-                    "thrift: map at byte {} (Parquet metadata has none)",
-                    self.pos
-                ))
-            }
-            other => return Err(format!("thrift: unknown type {other} at byte {}", self.pos)),
-        })
-    }
-
-    fn list(&mut self, depth: usize) -> Result<Value, String> {
-        if depth >= MAX_DEPTH {
-            return Err(format!("thrift: nested deeper than {MAX_DEPTH}"));
+    /// A list header of a field of compact type `kind`: `(element type, length)`. Every element
+    /// takes at least one byte, so the length is bounded by the bytes left.
+    pub(super) fn list(&mut self, kind: u8) -> Result<(u8, usize), String> {
+        if kind != LIST {
+            return Err(format!(
+                "thrift: type {kind} at byte {} where a list belongs",
+                self.pos
+            ));
         }
         let header = self.byte()?;
-        let kind = header & 0x0F;
         let n = if header >> 4 == 15 {
-            self.len(1)?
+            self.varint()?
         } else {
-            usize::from(header >> 4)
+            u64::from(header >> 4)
         };
-        // Every element takes at least one byte (a bool in a list is a whole byte).
-        if n > self.bytes.len() - self.pos {
-            return Err(format!("thrift: list of {n} exceeds the bytes left"));
-        }
-        let mut items = Vec::with_capacity(n);
-        for _ in 0..n {
-            items.push(match kind {
-                // In a list a bool is a whole byte: 1 true, anything else false.
-                BOOL_TRUE | BOOL_FALSE => Value::Bool(self.byte()? == 1),
-                k => self.value(k, depth + 1)?,
-            });
-        }
-        Ok(Value::List(items))
+        let left = self.bytes.len() - self.pos;
+        let n = usize::try_from(n)
+            .ok()
+            .filter(|&n| n <= left)
+            .ok_or_else(|| format!("thrift: list of {n} exceeds the {left} bytes left"))?;
+        Ok((header & 0x0F, n))
     }
 
-    fn read_struct(mut self, depth: usize) -> Result<(Value, usize), String> {
-        if depth >= MAX_DEPTH {
-            return Err(format!("thrift: nested deeper than {MAX_DEPTH}"));
-        }
-        let mut fields = Vec::new();
-        let mut last: i16 = 0;
-        loop {
-            let header = self.byte()?;
-            if header == 0 {
-                return Ok((Value::Struct(fields), self.pos));
-            }
-            let kind = header & 0x0F;
-            let delta = header >> 4;
-            let id = if delta == 0 {
-                i16::try_from(self.zigzag()?)
-                    .map_err(|_| "thrift: field id beyond i16".to_string())?
-            } else {
-                last.checked_add(i16::from(delta))
-                    .ok_or_else(|| "thrift: field id beyond i16".to_string())?
-            };
-            last = id;
-            let value = self.value(kind, depth)?;
-            fields.push((id, value));
+    /// Checks a field has compact type `kind` (for fields whose value is a struct).
+    pub(super) fn expect(&self, kind: u8, want: u8, what: &str) -> Result<(), String> {
+        if kind == want {
+            Ok(())
+        } else {
+            Err(format!(
+                "thrift: {what} has type {kind} at byte {}, expected {want}",
+                self.pos
+            ))
         }
     }
 }
@@ -330,27 +303,50 @@ mod tests {
         w.begin();
         w.binary(4, b"abc");
         w.end();
-        w.bool(20, true);
         w.byte(21, 8);
         w.end();
-        let mut pos = 0;
-        let v = read_struct(&w.out, &mut pos).unwrap();
-        assert_eq!(pos, w.out.len());
-        assert_eq!(v.int(1), Some(-3));
-        assert_eq!(v.int(2), Some(1 << 40));
-        assert_eq!(v.list(3).unwrap()[0].binary(4), Some(&b"abc"[..]));
-        assert_eq!(v.field(20), Some(&Value::Bool(true)));
-        assert_eq!(v.int(21), Some(8));
+        let read = |bytes: &[u8]| -> Result<(i64, i64, Vec<u8>, i64), String> {
+            let mut r = Reader::new(bytes, 0);
+            r.begin()?;
+            let (_, k) = r.field()?.ok_or("no field 1")?;
+            let a = r.int(k)?;
+            let (_, k) = r.field()?.ok_or("no field 2")?;
+            let b = r.int(k)?;
+            let (_, k) = r.field()?.ok_or("no field 3")?;
+            let (_, n) = r.list(k)?;
+            assert_eq!(n, 1);
+            r.begin()?;
+            let (_, k) = r.field()?.ok_or("no field 4")?;
+            let c = r.binary(k)?.to_vec();
+            assert!(r.field()?.is_none());
+            let (id, k) = r.field()?.ok_or("no field 21")?;
+            assert_eq!(id, 21);
+            let d = r.int(k)?;
+            if r.field()?.is_some() {
+                return Err("a field after 21".into());
+            }
+            Ok((a, b, c, d))
+        };
+        assert_eq!(read(&w.out).unwrap(), (-3, 1 << 40, b"abc".to_vec(), 8));
         for cut in 0..w.out.len() {
-            assert!(read_struct(&w.out[..cut], &mut 0).is_err(), "cut {cut}");
+            assert!(read(&w.out[..cut]).is_err(), "cut {cut}");
         }
-        // A list claiming 2^60 elements is refused before allocating.
+        // A list claiming 2^60 elements is refused before anything is allocated.
         let hostile = [
             0x19, 0xF5, 0x80, 0x80, 0x80, 0x80, 0x80, 0x80, 0x80, 0x80, 0x10, 0,
         ];
-        assert!(read_struct(&hostile, &mut 0).is_err());
+        let mut r = Reader::new(&hostile, 0);
+        r.begin().unwrap();
+        let (_, k) = r.field().unwrap().unwrap();
+        assert!(r.list(k).is_err());
         // Deep nesting is refused, not a stack overflow.
-        let deep = vec![0x1C; 10_000];
-        assert!(read_struct(&deep, &mut 0).is_err());
+        let mut r = Reader::new(&[], 0);
+        assert!((0..10_000).try_for_each(|_| r.begin()).is_err());
+        // Fields out of order are refused.
+        let mut r = Reader::new(&[0x25, 0x02, 0x05, 0x02], 0);
+        r.begin().unwrap();
+        let (_, k) = r.field().unwrap().unwrap();
+        r.int(k).unwrap();
+        assert!(r.field().is_err());
     }
 }

@@ -67,12 +67,6 @@ pub(super) fn leaf(ty: ColumnType) -> Leaf {
 /// Encodes `table` in the canonical layout. Fails only when a page would exceed Parquet's i32
 /// sizes or the columns differ in length.
 pub(crate) fn encode(table: &Table) -> Result<Vec<u8>, String> {
-    encode_with_capacity(table, 0)
-}
-
-/// [`encode`] into a buffer first sized for `capacity` bytes (the reader's canonical check
-/// knows the size to expect).
-pub(super) fn encode_with_capacity(table: &Table, capacity: usize) -> Result<Vec<u8>, String> {
     let rows = table.rows();
     if let Some((name, c)) = table.columns.iter().find(|(_, c)| c.len() != rows) {
         return Err(format!(
@@ -80,18 +74,21 @@ pub(super) fn encode_with_capacity(table: &Table, capacity: usize) -> Result<Vec
             c.len()
         ));
     }
-    let mut out = Vec::with_capacity(capacity);
+    let mut out = Vec::new();
     out.extend_from_slice(b"PAR1");
-    let mut groups = Vec::new();
+    let mut chunks = Vec::new();
     for start in (0..rows).step_by(ROW_GROUP_ROWS) {
         let end = (start + ROW_GROUP_ROWS).min(rows);
-        let mut chunks = Vec::new();
         for (name, column) in &table.columns {
             chunks.push(write_chunk(&mut out, name, column, start..end)?);
         }
-        groups.push((end - start, chunks));
     }
-    let meta = file_metadata(table, rows, &groups);
+    let schema: Vec<(&str, ColumnType)> = table
+        .columns
+        .iter()
+        .map(|(n, c)| (n.as_str(), c.column_type()))
+        .collect();
+    let meta = file_metadata(&schema, rows, &chunks);
     let len = u32::try_from(meta.len()).map_err(|_| "footer beyond 4 GiB".to_string())?;
     out.extend_from_slice(&meta);
     out.extend_from_slice(&len.to_le_bytes());
@@ -99,14 +96,36 @@ pub(super) fn encode_with_capacity(table: &Table, capacity: usize) -> Result<Vec
     Ok(out)
 }
 
-/// What the footer records of one column chunk.
-struct Chunk {
-    physical: i32,
-    has_levels: bool,
-    path: Vec<String>,
-    num_values: usize,
-    offset: usize,
-    size: usize,
+/// What the footer records of one column chunk beyond its column's name and type.
+#[derive(Clone, Copy, Debug)]
+pub(super) struct ChunkLayout {
+    /// Level entries (SPEC.md §4.0's `V`).
+    pub(super) num_values: usize,
+    /// File offset of the page header.
+    pub(super) offset: usize,
+    /// Bytes of page header and page data.
+    pub(super) size: usize,
+}
+
+/// The canonical page header of a data page of `size` bytes holding `num_values` level entries.
+/// Fails when a number exceeds Parquet's i32 fields.
+pub(super) fn page_header(size: usize, num_values: usize) -> Result<Vec<u8>, String> {
+    let size = i32::try_from(size).map_err(|_| format!("a page of {size} bytes exceeds i32"))?;
+    let num_values = i32::try_from(num_values)
+        .map_err(|_| format!("a page of {num_values} values exceeds i32"))?;
+    let mut header = Writer::default();
+    header.begin();
+    header.i32(1, 0); // DATA_PAGE
+    header.i32(2, size);
+    header.i32(3, size);
+    header.struct_field(5);
+    header.i32(1, num_values);
+    header.i32(2, PLAIN);
+    header.i32(3, RLE);
+    header.i32(4, RLE);
+    header.end();
+    header.end();
+    Ok(header.out)
 }
 
 fn write_chunk(
@@ -114,41 +133,17 @@ fn write_chunk(
     name: &str,
     column: &Column,
     rows: std::ops::Range<usize>,
-) -> Result<Chunk, String> {
+) -> Result<ChunkLayout, String> {
     let (num_values, data) = page_data(column, rows);
-    let size = i32::try_from(data.len()).map_err(|_| {
-        format!(
-            "column {name:?}: a page of {} bytes exceeds i32",
-            data.len()
-        )
-    })?;
-    let mut header = Writer::default();
-    header.begin();
-    header.i32(1, 0); // DATA_PAGE
-    header.i32(2, size);
-    header.i32(3, size);
-    header.struct_field(5);
-    header.i32(1, num_values as i32);
-    header.i32(2, PLAIN);
-    header.i32(3, RLE);
-    header.i32(4, RLE);
-    header.end();
-    header.end();
+    let header =
+        page_header(data.len(), num_values).map_err(|e| format!("column {name:?}: {e}"))?;
     let offset = out.len();
-    out.extend_from_slice(&header.out);
+    out.extend_from_slice(&header);
     out.extend_from_slice(&data);
-    let ty = column.column_type();
-    let path = match ty {
-        ColumnType::ListFloat64 => vec![name.to_string(), "list".into(), "item".into()],
-        _ => vec![name.to_string()],
-    };
-    Ok(Chunk {
-        physical: leaf(ty).physical,
-        has_levels: leaf(ty).repetition != REQUIRED,
-        path,
+    Ok(ChunkLayout {
         num_values,
         offset,
-        size: header.out.len() + data.len(),
+        size: header.len() + data.len(),
     })
 }
 
@@ -231,39 +226,44 @@ fn levels(out: &mut Vec<u8>, values: &[u8]) {
     out.extend_from_slice(&w.out);
 }
 
-fn file_metadata(table: &Table, rows: usize, groups: &[(usize, Vec<Chunk>)]) -> Vec<u8> {
+/// The canonical FileMetaData of a table with `columns`, `rows` rows and `chunks` (per row
+/// group, one per column, in schema order).
+pub(super) fn file_metadata(
+    columns: &[(&str, ColumnType)],
+    rows: usize,
+    chunks: &[ChunkLayout],
+) -> Vec<u8> {
     let mut w = Writer::default();
     w.begin();
     w.i32(1, 1);
-    let elements: usize = table
-        .columns
+    let elements: usize = columns
         .iter()
-        .map(|(_, c)| {
-            if c.column_type() == ColumnType::ListFloat64 {
-                3
-            } else {
-                1
-            }
-        })
+        .map(|(_, ty)| if *ty == ColumnType::ListFloat64 { 3 } else { 1 })
         .sum();
     w.list_field(2, STRUCT, elements + 1);
     w.begin();
     w.binary(4, b"schema");
-    w.i32(5, table.columns.len() as i32);
+    w.i32(5, columns.len() as i32);
     w.end();
-    for (name, column) in &table.columns {
-        schema_elements(&mut w, name, column.column_type());
+    for (name, ty) in columns {
+        schema_elements(&mut w, name, *ty);
     }
     w.i64(3, rows as i64);
+    let groups: Vec<&[ChunkLayout]> = if columns.is_empty() {
+        Vec::new()
+    } else {
+        chunks.chunks(columns.len()).collect()
+    };
     w.list_field(4, STRUCT, groups.len());
-    for (group_rows, chunks) in groups {
+    for (g, group) in groups.iter().enumerate() {
+        let group_rows = (rows - g * ROW_GROUP_ROWS).min(ROW_GROUP_ROWS);
         w.begin();
-        w.list_field(1, STRUCT, chunks.len());
-        for c in chunks {
-            column_chunk(&mut w, c);
+        w.list_field(1, STRUCT, group.len());
+        for (c, (name, ty)) in group.iter().zip(columns) {
+            column_chunk(&mut w, c, name, *ty);
         }
-        w.i64(2, chunks.iter().map(|c| c.size as i64).sum());
-        w.i64(3, *group_rows as i64);
+        w.i64(2, group.iter().map(|c| c.size as i64).sum());
+        w.i64(3, group_rows as i64);
         w.end();
     }
     w.binary(6, b"porepatch");
@@ -321,20 +321,26 @@ fn schema_elements(w: &mut Writer, name: &str, ty: ColumnType) {
     w.end();
 }
 
-fn column_chunk(w: &mut Writer, c: &Chunk) {
+fn column_chunk(w: &mut Writer, c: &ChunkLayout, name: &str, ty: ColumnType) {
+    let leaf = leaf(ty);
     w.begin();
     w.i64(2, 0);
     w.struct_field(3);
-    w.i32(1, c.physical);
-    let encodings: &[i32] = if c.has_levels {
+    w.i32(1, leaf.physical);
+    let encodings: &[i32] = if leaf.repetition != REQUIRED {
         &[PLAIN, RLE]
     } else {
         &[PLAIN]
     };
     w.list_field(2, I32, encodings.len());
     encodings.iter().for_each(|&e| w.elem_i32(e));
-    w.list_field(3, BINARY, c.path.len());
-    c.path.iter().for_each(|p| w.elem_binary(p.as_bytes()));
+    let path: &[&[u8]] = if ty == ColumnType::ListFloat64 {
+        &[name.as_bytes(), b"list", b"item"]
+    } else {
+        &[name.as_bytes()]
+    };
+    w.list_field(3, BINARY, path.len());
+    path.iter().for_each(|p| w.elem_binary(p));
     w.i32(4, 0); // UNCOMPRESSED
     w.i64(5, c.num_values as i64);
     w.i64(6, c.size as i64);

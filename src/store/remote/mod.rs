@@ -24,9 +24,10 @@ pub(crate) const DEFAULT_PART_BYTES: usize = 16 << 20;
 /// The smallest part S3 accepts.
 pub(crate) const MIN_PART_BYTES: usize = 5 << 20;
 
-/// Attempts of an operation whose response body can be cut after its headers arrived (the
-/// backend retries failed requests, not bodies cut mid-stream): it is run again from the start
-/// this many times in all.
+/// Attempts of a download (SPEC.md §2.8): within one attempt the backend retries failed
+/// requests and resumes a cut body with range requests (both within the `retries` budget); an
+/// attempt that still fails, or whose bytes fail the size or hash check, is run again from the
+/// start, this many times in all.
 pub(crate) const FETCH_ATTEMPTS: usize = 3;
 
 /// Runs `op` again (up to [`FETCH_ATTEMPTS`] in all) while it fails with a transient remote
