@@ -7,11 +7,14 @@ mod colmap_common;
 mod fuzz_common;
 
 use colmap_common::{small_model, Files};
-use fuzz_common::{mutate, no_panic, scale, Rng};
+use fuzz_common::{bounded, mutate, scale, Recording, Rng};
+
+#[global_allocator]
+static ALLOCATOR: Recording = Recording;
 use porepatch::colmap::write::{write_fused_ply, write_fused_vis, DensePoint};
 use porepatch::colmap::{
     parse_depth_map, parse_fused_ply, parse_fused_vis, read_binary_from_bytes,
-    read_text_from_bytes, Reconstruction,
+    read_text_from_bytes, ModelBytes, Reconstruction,
 };
 
 /// What a caller does with a parsed model: poses and projections must not panic either.
@@ -43,7 +46,8 @@ fn fuzz_model(ext: &str, seed: u64, iterations: usize) {
             continue;
         };
         mutate(&mut rng, target);
-        no_panic(ext, it, || {
+        let len: usize = (0..5).map(|i| files.bytes_of(i).len()).sum();
+        bounded(ext, it, len, || {
             let parsed = if ext == "bin" {
                 read_binary_from_bytes(&files.bytes())
             } else {
@@ -112,7 +116,7 @@ fn ply_vis_and_depth_maps_never_panic() {
             _ => ("depth", depth.clone()),
         };
         mutate(&mut rng, &mut bytes);
-        no_panic(name, it, || {
+        bounded(name, it, bytes.len(), || {
             if name == "depth" {
                 if let Ok(map) = parse_depth_map("d.bin", &bytes) {
                     let _ = map.get(map.height - 1, map.width - 1, map.channels - 1);
@@ -123,8 +127,116 @@ fn ply_vis_and_depth_maps_never_panic() {
         });
         let mut v = vis.clone();
         mutate(&mut rng, &mut v);
-        no_panic("vis", it, || {
+        bounded("vis", it, v.len(), || {
             let _ = parse_fused_vis("fused.ply.vis", &v, 5);
         });
     }
+}
+
+/// A text model of one camera and one image whose other files are `rigs`, `frames`, `images`'
+/// POINTS2D line and `points3d`, as given.
+fn text_model(rigs: &str, frames: &str, points2d: &str, points3d: &str) -> Vec<Vec<u8>> {
+    vec![
+        b"1 PINHOLE 100 100 50 50 50 50\n".to_vec(),
+        format!("1 1 0 0 0 0 0 0 1 a.png\n{points2d}\n").into_bytes(),
+        points3d.as_bytes().to_vec(),
+        rigs.as_bytes().to_vec(),
+        frames.as_bytes().to_vec(),
+    ]
+}
+
+fn read_text_model(files: &[Vec<u8>]) {
+    let bytes = ModelBytes {
+        cameras: &files[0],
+        images: &files[1],
+        points3d: &files[2],
+        rigs: (!files[3].is_empty()).then_some(&files[3][..]),
+        frames: (!files[4].is_empty()).then_some(&files[4][..]),
+    };
+    let _ = read_text_from_bytes(&bytes);
+}
+
+/// Inputs written to make a reader hold as much as it can per byte read: the peak stays within
+/// SPEC.md §7's bound. Each is a few MB, so that the factor, not the constant, decides.
+#[test]
+fn crafted_inputs_stay_within_the_memory_bound() {
+    const N: usize = 400_000;
+    let many_sensors = format!("1 {} CAMERA 1{}\n", N + 1, " IMU 1 0".repeat(N));
+    let many_data = format!("1 1 1 0 0 0 0 0 0 {N}{}\n", " IMU 1 1".repeat(N));
+    let cases: Vec<(&str, Vec<Vec<u8>>)> = vec![
+        (
+            "rigs.txt sensors",
+            text_model(&many_sensors, "1 1 1 0 0 0 0 0 0 0\n", "", ""),
+        ),
+        (
+            "frames.txt data",
+            text_model("1 1 CAMERA 1\n", &many_data, "", ""),
+        ),
+        (
+            "images.txt points2d",
+            text_model("", "", &"0 0 -1 ".repeat(N), ""),
+        ),
+        (
+            "points3D.txt track",
+            text_model(
+                "",
+                "",
+                "",
+                &format!("1 0 0 0 0 0 0 0{}\n", " 1 0".repeat(N)),
+            ),
+        ),
+    ];
+    for (what, files) in &cases {
+        let len = files.iter().map(Vec::len).sum();
+        bounded(what, 0, len, || read_text_model(files));
+    }
+
+    // rigs.bin: one rig of N + 1 sensors, none with a pose (9 bytes each).
+    let mut rigs = 1u64.to_le_bytes().to_vec();
+    rigs.extend(1u32.to_le_bytes());
+    rigs.extend((N as u32 + 1).to_le_bytes());
+    rigs.extend([1i32.to_le_bytes(), 1u32.to_le_bytes()].concat());
+    for k in 0..N as u32 {
+        rigs.extend([0i32.to_le_bytes(), k.to_le_bytes()].concat());
+        rigs.push(0);
+    }
+    let base = Files::of(&small_model(), "bin");
+    let files = ModelBytes {
+        cameras: base.bytes_of(0),
+        images: base.bytes_of(1),
+        points3d: base.bytes_of(2),
+        rigs: Some(&rigs),
+        frames: Some(&0u64.to_le_bytes()),
+    };
+    bounded("rigs.bin sensors", 0, rigs.len(), || {
+        let _ = read_binary_from_bytes(&files);
+    });
+
+    // PLY: the smallest vertices each format allows; .vis: empty lists.
+    let ascii = format!(
+        "ply\nformat ascii 1.0\nelement vertex {N}\nproperty float x\nproperty float y\nproperty float z\nend_header\n{}",
+        "0 0 0\n".repeat(N)
+    );
+    bounded("fused.ply ascii", 0, ascii.len(), || {
+        let _ = parse_fused_ply("fused.ply", ascii.as_bytes());
+    });
+    let mut binary = format!(
+        "ply\nformat binary_little_endian 1.0\nelement vertex {N}\nproperty float x\nproperty float y\nproperty float z\nend_header\n"
+    )
+    .into_bytes();
+    binary.resize(binary.len() + 12 * N, 0);
+    bounded("fused.ply binary", 0, binary.len(), || {
+        let _ = parse_fused_ply("fused.ply", &binary);
+    });
+    let chars = "ply\nformat binary_little_endian 1.0\nelement vertex 3\nproperty char x\nproperty char y\nproperty char z\nend_header\n\0\0\0\0\0\0\0\0\0";
+    let refused = parse_fused_ply("fused.ply", chars.as_bytes()).unwrap_err();
+    assert!(
+        refused.to_string().contains("coordinates are float"),
+        "{refused}"
+    );
+    let mut vis = (N as u64).to_le_bytes().to_vec();
+    vis.resize(vis.len() + 4 * N, 0);
+    bounded("fused.ply.vis", 0, vis.len(), || {
+        let _ = parse_fused_vis("fused.ply.vis", &vis, N);
+    });
 }

@@ -13,7 +13,7 @@ use porepatch::build::version::{build_version, BuildOptions};
 use porepatch::diff::{diff, DiffOptions, Relation, VersionDiff};
 use porepatch::eval::{derive_with_hard_pairs, DeriveOptions};
 use porepatch::format::tables::{encode_cameras, encode_points};
-use porepatch::format::{ObjectKind, TableKind};
+use porepatch::format::{ObjectKind, PairRow, TableKind};
 use porepatch::store::transfer::{transfer, TransferOptions};
 use porepatch::synth::{generate_workspace, SynthOptions};
 use porepatch::{Dataset, Encoding, NoProgress, RefExpect, Store, VersionId};
@@ -96,9 +96,18 @@ fn a_version_against_itself_is_empty_and_a_mined_one_differs_only_in_hard_pairs(
     assert_eq!(same.pairs.valid, same.pairs.total);
     assert!(same.counts.table2.iter().all(|r| r.delta == 0));
 
-    let pairs = v1.pairs().unwrap();
-    let mined =
-        derive_with_hard_pairs(&f.store, &v1, &pairs[..100], &DeriveOptions::default()).unwrap();
+    // Hard pairs are canonical (SPEC.md §4.5): a < b, sorted, unique.
+    let mut pairs: Vec<PairRow> = v1.pairs().unwrap()[..100]
+        .iter()
+        .map(|p| PairRow {
+            patch_a: p.patch_a.min(p.patch_b),
+            patch_b: p.patch_a.max(p.patch_b),
+            is_match: p.is_match,
+        })
+        .collect();
+    pairs.sort_by_key(|p| (p.patch_a, p.patch_b));
+    pairs.dedup_by_key(|p| (p.patch_a, p.patch_b));
+    let mined = derive_with_hard_pairs(&f.store, &v1, &pairs, &DeriveOptions::default()).unwrap();
     f.store
         .set_ref("v1-hard", &mined, RefExpect::Absent)
         .unwrap();

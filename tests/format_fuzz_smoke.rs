@@ -12,7 +12,7 @@ mod fuzz_common;
 use std::path::Path;
 
 use common::{hand_made, temp_store, write_ref};
-use fuzz_common::{largest_allocation, mutate, no_panic, scale, Recording, Rng};
+use fuzz_common::{bounded, largest_allocation, mutate, no_panic, scale, Recording, Rng};
 use porepatch::build::subjects::read_subjects;
 use porepatch::convert::ubc::bmp::{decode_sheet, encode_sheet};
 use porepatch::convert::ubc::{export_ubc, import_ubc, ExportOptions, ImportOptions};
@@ -75,7 +75,7 @@ fn manifests_never_panic() {
             porepatch::format::jcs::to_canonical(&v)
                 .unwrap_or_else(|_| serde_json::to_vec(&v).unwrap())
         };
-        no_panic("manifest", it, || {
+        bounded("manifest", it, bytes.len(), || {
             match Manifest::from_json("fuzzed", &bytes) {
                 Ok(m) => {
                     accepted += 1;
@@ -154,7 +154,7 @@ fn shards_never_panic() {
         } else {
             LabelLayout::Local
         };
-        no_panic("shard", it, || {
+        bounded("shard", it, bytes.len(), || {
             match decode_shard(
                 "fuzzed",
                 bytes::Bytes::from(bytes),
@@ -191,7 +191,7 @@ fn tables_never_panic() {
         let (kind, good) = &tables[rng.below(tables.len())];
         let mut bytes = good.clone();
         mutate(&mut rng, &mut bytes);
-        no_panic("table", it, || {
+        bounded("table", it, bytes.len(), || {
             match decode_table("fuzzed", *kind, &bytes, None) {
                 Ok(t) => {
                     accepted += 1;
@@ -239,9 +239,10 @@ fn build_records_never_panic() {
         mutate(&mut rng, &mut bytes);
         let hash = blake3::hash(&bytes);
         bytes.extend_from_slice(hash.as_bytes());
-        no_panic(
+        bounded(
             "build record",
             it,
+            bytes.len(),
             || match porepatch::build::record::decode("fuzzed", &bytes, "k", id) {
                 Ok(d) => {
                     accepted += 1;
@@ -268,7 +269,7 @@ fn refs_and_store_configs_never_panic() {
         let mut r = good_ref.clone();
         mutate(&mut rng, &mut r);
         std::fs::write(root.join("refs/main"), &r).unwrap();
-        no_panic("ref", it, || {
+        bounded("ref", it, r.len(), || {
             if let Err(e) = store.read_ref("main") {
                 assert!(e.to_string().contains("main"), "{e}");
             }
@@ -276,7 +277,7 @@ fn refs_and_store_configs_never_panic() {
         let mut c = good_config.clone();
         mutate(&mut rng, &mut c);
         std::fs::write(root.join("porepatch-store.json"), &c).unwrap();
-        no_panic("store config", it, || {
+        bounded("store config", it, c.len(), || {
             if let Err(e) = Store::open(&root) {
                 assert!(e.to_string().contains("porepatch-store.json"), "{e}");
             }
@@ -297,7 +298,7 @@ fn subject_lists_never_panic() {
         let mut bytes = good.to_vec();
         mutate(&mut rng, &mut bytes);
         std::fs::write(&path, &bytes).unwrap();
-        no_panic("subjects.toml", it, || {
+        bounded("subjects.toml", it, bytes.len(), || {
             if let Err(e) = read_subjects(&path) {
                 assert!(e.to_string().contains("subjects.toml"), "{e}");
             }
@@ -319,7 +320,7 @@ fn bmp_sheets_never_panic() {
         let mut head = good[..split].to_vec();
         mutate(&mut rng, &mut head);
         let bytes = [&head[..], &good[split..]].concat();
-        no_panic("bmp", it, || {
+        bounded("bmp", it, bytes.len(), || {
             if let Err(e) = decode_sheet(path, &bytes) {
                 assert!(e.to_string().contains("patches0000.bmp"), "{e}");
             }
@@ -390,7 +391,7 @@ fn distance_files_never_panic() {
     for it in 0..4_000 * scale() {
         let mut n = npy.clone();
         mutate(&mut rng, &mut n);
-        no_panic("npy", it, || {
+        bounded("npy", it, n.len(), || {
             if let Err(e) = parse_npy(npy_path, &n) {
                 assert!(e.to_string().contains("d.npy"), "{e}");
             }
@@ -398,11 +399,42 @@ fn distance_files_never_panic() {
         let mut c = csv.clone();
         mutate(&mut rng, &mut c);
         let text = String::from_utf8_lossy(&c).into_owned();
-        no_panic("csv", it, || {
+        bounded("csv", it, text.len(), || {
             if let Err(e) = parse_csv(csv_path, &text) {
                 assert!(e.to_string().contains("d.csv"), "{e}");
             }
         });
     }
     assert_bounded("distance files");
+}
+
+/// Inputs written to make a reader hold as much as it can per byte read: the peak stays within
+/// SPEC.md §7's bound. Each is a few MB, so that the factor, not the constant, decides.
+#[test]
+fn crafted_inputs_stay_within_the_memory_bound() {
+    const N: usize = 1 << 20;
+    let dir = tempfile::tempdir().unwrap();
+    let commas = format!("distance,is_match\n{}\n", ",".repeat(2 * N));
+    bounded("csv: one line of commas", 0, commas.len(), || {
+        let _ = parse_csv(Path::new("d.csv"), &commas);
+    });
+    let header_commas = format!("{}\n", ",".repeat(2 * N));
+    bounded("csv: a header of commas", 0, header_commas.len(), || {
+        let _ = parse_csv(Path::new("d.csv"), &header_commas);
+    });
+    let rows = "0.5,1\n".repeat(N / 2);
+    let csv = format!("distance,is_match\n{rows}");
+    bounded("csv: many short rows", 0, csv.len(), || {
+        let _ = parse_csv(Path::new("d.csv"), &csv);
+    });
+    let keypoints = dir.path().join("kp.txt");
+    std::fs::write(&keypoints, format!("1 2 3 4{}\n", " 5".repeat(N))).unwrap();
+    bounded("keypoints: one line of fields", 0, 2 * N, || {
+        let _ = porepatch::build::detect::read_keypoints_file(&keypoints);
+    });
+    let short = dir.path().join("short.txt");
+    std::fs::write(&short, "1 2\n".repeat(N / 2)).unwrap();
+    bounded("keypoints: many short lines", 0, 2 * N, || {
+        let _ = porepatch::build::detect::read_keypoints_file(&short);
+    });
 }

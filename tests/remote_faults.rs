@@ -253,3 +253,41 @@ fn a_body_cut_every_time_costs_three_attempts_each_resumed_up_to_retries_times()
         );
     }
 }
+
+/// A public bucket is read without credentials: `skip_signature=true` and no keys, through the
+/// proxy, which sees no signed request.
+#[test]
+fn a_public_bucket_reads_without_credentials() {
+    let dir = tempfile::tempdir().unwrap();
+    let (local, id) = local_version(&dir.path().join("local"));
+    let (url, bucket) = remote_common::new_s3_store("anon", &dir.path().join("publisher"));
+    transfer(
+        &local,
+        &bucket,
+        &[],
+        &TransferOptions::default(),
+        &NoProgress,
+    )
+    .unwrap();
+    let name = url.trim_start_matches("s3://").split('/').next().unwrap();
+    remote_common::make_public(name);
+
+    let proxy = FaultProxy::start(remote_common::s3_endpoint(), Plan::none());
+    let anonymous = StoreOptions::default()
+        .cache_dir(dir.path().join("reader"))
+        .setting("endpoint", &proxy.endpoint)
+        .setting("allow_http", "true")
+        .setting("region", "us-east-1")
+        .setting("skip_signature", "true");
+    let store = Store::open_with(&url, &anonymous).unwrap();
+    assert_eq!(store.read_ref("main").unwrap(), Some(id));
+    let ds = Dataset::open(&store, "main").unwrap();
+    assert_eq!(
+        patches(&ds),
+        patches(&Dataset::open(&local, "main").unwrap())
+    );
+    let requests = proxy.requests.load(std::sync::atomic::Ordering::Relaxed);
+    let signed = proxy.signed.load(std::sync::atomic::Ordering::Relaxed);
+    assert!(requests > 0, "the reads went through the proxy");
+    assert_eq!(signed, 0, "{signed} of {requests} requests were signed");
+}

@@ -6,6 +6,8 @@ use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 
+mod fuzz_common;
+
 use porepatch::convert::ubc::bmp::encode_sheet;
 use porepatch::convert::ubc::{export_ubc, import_ubc, ExportOptions, ImportOptions};
 use porepatch::format::{Split, PATCH_BYTES};
@@ -15,6 +17,9 @@ use porepatch::{
     CommitOptions, Dataset, Encoding, NoProgress, PairSource, Progress, RefExpect, Store,
     SubjectInput, VersionWriter,
 };
+
+#[global_allocator]
+static ALLOCATOR: fuzz_common::Recording = fuzz_common::Recording;
 
 /// A procedural store (3 subjects × 40 points × 3 views = 360 patches, 2 sheets) and a valid
 /// export of it (`m50_100_100_0.txt` from its pairs table).
@@ -167,6 +172,30 @@ fn bad_info_and_interest() {
     let d = copy(&dir, "bad-interest");
     edit_lines(&d.join("interest.txt"), |l| l[9] = "3 nan 4 0 1".into());
     assert_names(&import_err(&d), &["interest.txt", "line 10", "finite"]);
+}
+
+/// Many info lines over empty sheet files: refused by the sheets' sizes before the patches'
+/// buffer (1 GiB here) is allocated.
+#[test]
+fn empty_sheets_do_not_size_the_import() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path().join("bomb");
+    fs::create_dir(&d).unwrap();
+    let n = 256 * 1024;
+    fs::write(d.join("info.txt"), "0 0\n".repeat(n)).unwrap();
+    fs::write(d.join("interest.txt"), "0 1 1 0 1\n".repeat(n)).unwrap();
+    for s in 0..n / 256 {
+        fs::write(d.join(format!("patches{s:04}.bmp")), b"").unwrap();
+    }
+    let input = fs::metadata(d.join("info.txt")).unwrap().len()
+        + fs::metadata(d.join("interest.txt")).unwrap().len();
+    let (said, peak) = fuzz_common::peak_of(|| import_err(&d));
+    assert_names(&said, &["patches0000.bmp", "not a BMP file (0 bytes"]);
+    let bound = fuzz_common::AMPLIFICATION * input as usize + fuzz_common::BASE_BYTES;
+    assert!(
+        peak <= bound,
+        "{peak} bytes at the peak for {input} bytes of input"
+    );
 }
 
 #[test]

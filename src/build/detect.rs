@@ -679,7 +679,8 @@ pub fn read_keypoints_file(path: &Path) -> Result<Vec<Keypoint>> {
         let text = std::str::from_utf8(raw)
             .map_err(|e| Error::parse(path, &line_no, format!("not valid UTF-8: {e}")))?;
         let content = text.split('#').next().unwrap_or("");
-        let fields: Vec<&str> = content.split_whitespace().collect();
+        // At most one field past the four allowed is kept: a line of many fields costs no more.
+        let fields: Vec<&str> = content.split_whitespace().take(5).collect();
         if fields.is_empty() {
             continue;
         }
@@ -689,7 +690,7 @@ pub fn read_keypoints_file(path: &Path) -> Result<Vec<Keypoint>> {
                 &line_no,
                 format!(
                     "expected `x y [scale [response]]`, found {} field(s): {:?}",
-                    fields.len(),
+                    content.split_whitespace().count(),
                     content.trim()
                 ),
             ));

@@ -425,6 +425,21 @@ fn vertex_layout(file: &Path, element: &Element) -> Result<VertexLayout> {
             }
         }
     }
+    // Coordinates of fewer than 4 bytes would let a tiny file decode to points 20 times its size
+    // (SPEC.md §7): a fused cloud's are float or double (COLMAP writes float).
+    for i in xyz {
+        if let Some(Prop::Scalar { name, ty }) = element.props.get(i) {
+            if ty.size() < 4 {
+                return Err(Error::parse(
+                    file,
+                    "header",
+                    format_args!(
+                        "vertex property {name} has type {ty}: coordinates are float, double or a 4-byte integer"
+                    ),
+                ));
+            }
+        }
+    }
     Ok(VertexLayout { xyz, normal, rgb })
 }
 

@@ -356,6 +356,11 @@ fn rigs(file: &Path, bytes: &[u8]) -> Result<BTreeMap<u32, Rig>> {
         };
         if num_sensors > 0 {
             rig.ref_sensor = Some(line.sensor("REF_SENSOR")?);
+            // Reserved once, bounded by the text left (each sensor takes at least `IMU 1 0`,
+            // 7 bytes): a doubling Vec of 72-byte entries would peak at ~20× the line.
+            let room = line.rest.len() / 7;
+            rig.sensors
+                .reserve_exact(usize::try_from(num_sensors - 1).map_or(room, |n| n.min(room)));
             for k in 1..num_sensors {
                 let s = line.sensor(&format!("sensor {k}"))?;
                 let pose = match line.token(&format_args!("sensor {k} HAS_POSE"))? {
@@ -388,7 +393,9 @@ fn frames(file: &Path, bytes: &[u8]) -> Result<BTreeMap<u32, Frame>> {
         let rig_id = line.u32(&"RIG_ID")?;
         let rig_from_world = line.pose("rig_from_world")?;
         let num_data = line.u64(&"NUM_DATA_IDS")?;
-        let mut data = Vec::new();
+        // Bounded by the text left: each entry takes at least `IMU 1 1`, 7 bytes.
+        let room = line.rest.len() / 7;
+        let mut data = Vec::with_capacity(usize::try_from(num_data).map_or(room, |n| n.min(room)));
         for k in 0..num_data {
             let s = line.sensor(&format!("data {k} sensor"))?;
             let id = line.u64(&format_args!("data {k} DATA_ID"))?;

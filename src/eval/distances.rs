@@ -38,7 +38,8 @@ pub fn parse_csv(path: &Path, text: &str) -> Result<(Vec<f32>, Vec<bool>)> {
             .to_string()
     };
     let header = lines.next().map(|(_, l)| l).unwrap_or("");
-    let fields: Vec<String> = header.split(',').map(unquote).collect();
+    // Fields are counted before any is copied: a line of many commas costs nothing.
+    let fields: Vec<String> = header.split(',').take(3).map(unquote).collect();
     if fields.len() != 2
         || !fields[0].eq_ignore_ascii_case("distance")
         || !fields[1].eq_ignore_ascii_case("is_match")
@@ -59,14 +60,15 @@ pub fn parse_csv(path: &Path, text: &str) -> Result<(Vec<f32>, Vec<bool>)> {
             continue;
         }
         let at = || format!("line {}", i + 1);
-        let fields: Vec<String> = line.split(',').map(unquote).collect();
-        if fields.len() != 2 {
+        let count = line.split(',').count();
+        if count != 2 {
             return Err(Error::parse(
                 path,
                 at(),
-                format!("{line:?} has {} fields, expected 2", fields.len()),
+                format!("{line:?} has {count} fields, expected 2"),
             ));
         }
+        let fields: Vec<String> = line.split(',').map(unquote).collect();
         let dist: f32 = fields[0].parse().map_err(|_| {
             Error::parse(
                 path,

@@ -5,6 +5,7 @@ use std::io::{self, Write};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 
+use super::failpoint::{self, Step};
 use crate::error::{Error, Result};
 
 static TEMP_COUNTER: AtomicU64 = AtomicU64::new(0);
@@ -20,8 +21,37 @@ pub fn temp_path(dir: &Path, suffix: &str) -> PathBuf {
     dir.join(format!("{}-{n}-{nanos:09}.{suffix}", std::process::id()))
 }
 
+/// Removes the temp files in `dir` (named by [`temp_path`]) whose process no longer runs: a
+/// crashed writer's leftovers in a directory that no `gc` sweeps (a remote store's local work
+/// directory). Where liveness cannot be told, nothing is removed.
+pub fn remove_dead_temps(dir: &Path) -> Result<()> {
+    let entries = match fs::read_dir(dir) {
+        Ok(entries) => entries,
+        Err(e) if is_not_found(&e) => return Ok(()),
+        Err(e) => return Err(Error::io(dir, e)),
+    };
+    for entry in entries {
+        let entry = entry.map_err(|e| Error::io(dir, e))?;
+        let name = entry.file_name();
+        let pid = name
+            .to_str()
+            .and_then(|n| n.split_once('-'))
+            .and_then(|(pid, _)| pid.parse::<u32>().ok());
+        // Cleanup, not a step of the command's own: not counted by the failpoints.
+        if pid.is_some_and(process_is_gone) && entry.path().is_file() {
+            match fs::remove_file(entry.path()) {
+                // Another process swept it first.
+                Err(e) if !is_not_found(&e) => return Err(Error::io(entry.path(), e)),
+                _ => {}
+            }
+        }
+    }
+    Ok(())
+}
+
 /// Creates a new file for writing (fails if it exists).
 pub fn create_new(path: &Path) -> Result<File> {
+    failpoint::hit(Step::TempCreate, &path.display()).map_err(|e| Error::io(path, e))?;
     OpenOptions::new()
         .write(true)
         .create_new(true)
@@ -31,11 +61,14 @@ pub fn create_new(path: &Path) -> Result<File> {
 
 /// Flushes a file's data and metadata to disk.
 pub fn sync_file(file: &File, path: &Path) -> Result<()> {
-    file.sync_all().map_err(|e| Error::io(path, e))
+    failpoint::hit_fsync(file, &path.display())
+        .and_then(|()| file.sync_all())
+        .map_err(|e| Error::io(path, e))
 }
 
 /// Flushes a directory entry list, so a rename into it survives a crash.
 pub fn sync_dir(dir: &Path) -> Result<()> {
+    failpoint::hit(Step::DirFsync, &dir.display()).map_err(|e| Error::io(dir, e))?;
     File::open(dir)
         .and_then(|d| d.sync_all())
         .map_err(|e| Error::io(dir, e))
@@ -45,8 +78,28 @@ pub fn sync_dir(dir: &Path) -> Result<()> {
 pub fn publish(temp: &Path, target: &Path) -> Result<()> {
     let parent = target.parent().unwrap_or(Path::new("."));
     fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;
-    fs::rename(temp, target).map_err(|e| Error::io(target, e))?;
+    rename(temp, target)?;
     sync_dir(parent)
+}
+
+/// Renames `from` to `to` (a durable step: counted by the test failpoints).
+pub fn rename(from: &Path, to: &Path) -> Result<()> {
+    failpoint::hit(Step::Rename, &to.display())
+        .and_then(|()| fs::rename(from, to))
+        .map_err(|e| Error::io(to, e))
+}
+
+/// Removes a file (a durable step: counted by the test failpoints). Not-found is an error, as
+/// with [`fs::remove_file`].
+pub fn remove_file(path: &Path) -> io::Result<()> {
+    failpoint::hit(Step::Remove, &path.display())?;
+    fs::remove_file(path)
+}
+
+/// Removes a directory tree (a durable step: counted by the test failpoints).
+pub fn remove_dir_all(path: &Path) -> io::Result<()> {
+    failpoint::hit(Step::Remove, &path.display())?;
+    fs::remove_dir_all(path)
 }
 
 /// Writes `bytes` to `target` atomically: readers see the old file or the complete new one.

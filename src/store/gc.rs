@@ -2,6 +2,7 @@
 
 use std::fs;
 
+use super::fsutil;
 use super::reach::list_fanout;
 use super::Store;
 use crate::error::{Error, Result};
@@ -91,7 +92,7 @@ impl Store {
             }
             let len = fs::metadata(&path).map(|m| m.len()).unwrap_or(0);
             if !dry {
-                fs::remove_file(&path).map_err(|e| Error::io(&path, e))?;
+                fsutil::remove_file(&path).map_err(|e| Error::io(&path, e))?;
             }
             report.removed += 1;
             report.bytes_freed += len;
@@ -104,7 +105,7 @@ impl Store {
             });
             if !keep {
                 if !dry {
-                    fs::remove_file(&path).map_err(|e| Error::io(&path, e))?;
+                    fsutil::remove_file(&path).map_err(|e| Error::io(&path, e))?;
                 }
                 report.cache_removed += 1;
             }
@@ -117,9 +118,9 @@ impl Store {
                 continue;
             }
             let removed = if path.is_dir() {
-                fs::remove_dir_all(&path)
+                fsutil::remove_dir_all(&path)
             } else {
-                fs::remove_file(&path)
+                fsutil::remove_file(&path)
             };
             removed.map_err(|e| Error::io(&path, e))?;
             report.temp_removed += 1;

@@ -22,7 +22,8 @@
 //! versions between any two stores.
 
 mod cache;
-mod fsutil;
+pub mod failpoint;
+pub(crate) mod fsutil;
 mod gc;
 mod location;
 mod reach;

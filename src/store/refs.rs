@@ -141,6 +141,8 @@ impl Store {
                 found: show(current),
             });
         }
+        super::failpoint::hit(super::failpoint::Step::RefSwap, &name)
+            .map_err(|e| Error::io(&path, e))?;
         fsutil::write_atomic(&self.tmp_dir(), &path, format!("{version}\n").as_bytes())
     }
 }

@@ -55,6 +55,8 @@ impl Store {
         let root = cache_dir.join("stores").join(tag);
         let tmp = root.join("tmp");
         std::fs::create_dir_all(&tmp).map_err(|e| Error::io(&tmp, e))?;
+        // Uploads stage their objects here; a crashed upload's file would stay for ever.
+        fsutil::remove_dead_temps(&tmp)?;
         let origin = PathBuf::from(format!("{}/{CONFIG_FILE}", remote.location()));
         let read_config = || remote.get_small(CONFIG_FILE, MAX_CONFIG_BYTES as u64);
         let mut config = read_config()?;

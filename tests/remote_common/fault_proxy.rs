@@ -62,6 +62,8 @@ pub struct FaultProxy {
     pub requests: Arc<AtomicU64>,
     pub matched: Arc<AtomicU64>,
     pub faults: Arc<AtomicU64>,
+    /// Requests that carried an `Authorization` header (a signed request).
+    pub signed: Arc<AtomicU64>,
     /// `METHOD /path` of every request, in arrival order, with ` [range]` after a request that
     /// carries a Range header.
     pub log: Arc<Mutex<Vec<String>>>,
@@ -79,6 +81,7 @@ impl FaultProxy {
             requests: Arc::default(),
             matched: Arc::default(),
             faults: Arc::default(),
+            signed: Arc::default(),
             log: Arc::default(),
             stop: Arc::default(),
         };
@@ -92,6 +95,7 @@ impl FaultProxy {
             proxy.matched.clone(),
             proxy.faults.clone(),
             proxy.log.clone(),
+            proxy.signed.clone(),
         );
         std::thread::spawn(move || {
             for client in listener.incoming() {
@@ -109,6 +113,7 @@ impl FaultProxy {
                         &counters.0,
                         &counters.1,
                         &counters.2,
+                        &counters.3,
                     );
                 });
             }
@@ -190,8 +195,15 @@ fn serve(
     matched: &AtomicU64,
     faults: &AtomicU64,
     log: &Mutex<Vec<String>>,
+    signed: &AtomicU64,
 ) -> std::io::Result<()> {
     let (head, body) = read_request(&mut client)?;
+    if String::from_utf8_lossy(&head).lines().any(|l| {
+        l.split_once(':')
+            .is_some_and(|(k, _)| k.eq_ignore_ascii_case("authorization"))
+    }) {
+        signed.fetch_add(1, Ordering::Relaxed);
+    }
     let line = String::from_utf8_lossy(&head)
         .lines()
         .next()

@@ -121,6 +121,11 @@ pub fn s3_endpoint() -> &'static str {
 
 /// One raw HTTP/1.1 request without a body; returns the status code.
 pub fn http_request(endpoint: &str, method: &str, path: &str) -> u16 {
+    http_request_with_body(endpoint, method, path, "")
+}
+
+/// One raw HTTP/1.1 request with `body`; returns the status code.
+pub fn http_request_with_body(endpoint: &str, method: &str, path: &str, body: &str) -> u16 {
     let hostport = endpoint.trim_start_matches("http://");
     let mut stream = TcpStream::connect(hostport).expect("connect to the S3 server");
     stream
@@ -128,7 +133,8 @@ pub fn http_request(endpoint: &str, method: &str, path: &str) -> u16 {
         .unwrap();
     write!(
         stream,
-        "{method} {path} HTTP/1.1\r\nHost: {hostport}\r\nContent-Length: 0\r\nConnection: close\r\n\r\n"
+        "{method} {path} HTTP/1.1\r\nHost: {hostport}\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{body}",
+        body.len()
     )
     .unwrap();
     let mut response = String::new();
@@ -151,6 +157,20 @@ pub fn new_bucket(tag: &str) -> String {
     let status = http_request(s3_endpoint(), "PUT", &format!("/{name}"));
     assert_eq!(status, 200, "create bucket {name}");
     name
+}
+
+/// Makes `bucket` publicly readable: a bucket policy letting anyone get and list its objects,
+/// as a public dataset bucket has (the S3 server refuses unsigned reads of private objects).
+pub fn make_public(bucket: &str) {
+    let policy = format!(
+        r#"{{"Version":"2012-10-17","Statement":[{{"Effect":"Allow","Principal":"*","Action":["s3:GetObject","s3:ListBucket"],"Resource":["arn:aws:s3:::{bucket}","arn:aws:s3:::{bucket}/*"]}}]}}"#
+    );
+    let status =
+        http_request_with_body(s3_endpoint(), "PUT", &format!("/{bucket}?policy"), &policy);
+    assert!(
+        status == 200 || status == 204,
+        "bucket policy of {bucket}: {status}"
+    );
 }
 
 /// The `key=value` settings that reach the test S3 server.

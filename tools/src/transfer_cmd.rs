@@ -89,18 +89,31 @@ pub fn run_transfer(a: &TransferArgs) -> Result<()> {
 
 /// Runs `clone`.
 pub fn run_clone(a: &CloneArgs) -> Result<()> {
-    if a.dir.join("porepatch-store.json").exists() {
-        return Err(porepatch::Error::input(
-            "clone destination",
-            a.dir.display(),
-            "already holds a store (use pull to update it)",
-        ));
-    }
     let src = stores::open(&a.url)?;
+    if a.dir.join("porepatch-store.json").exists() {
+        check_interrupted_clone(&src, a)?;
+    }
     let bar = progress::Bar::bytes();
     let (dst, report) = clone_store(&src, &a.dir, &a.refs, &options(false, false, a.jobs), &bar)?;
     drop(bar);
     print_report(&report, &src.location(), &dst.location(), a.json);
+    Ok(())
+}
+
+/// A store already at the destination is taken up again only when it is an interrupted clone of
+/// the same source: every ref it holds is one this clone sets, at the source's value (refs move
+/// last, so a clone cut short holds none or some of them). Anything else is refused.
+fn check_interrupted_clone(src: &porepatch::Store, a: &CloneArgs) -> Result<()> {
+    let refused = |why: String| porepatch::Error::input("clone destination", a.dir.display(), why);
+    let dst = porepatch::Store::open(&a.dir)?;
+    for (name, id) in dst.refs()? {
+        let wanted = a.refs.is_empty() || a.refs.contains(&name);
+        if !wanted || src.read_ref(&name)? != Some(id) {
+            return Err(refused(format!(
+                "already holds a store whose ref {name} is not the source's (use pull to update it)"
+            )));
+        }
+    }
     Ok(())
 }
 

@@ -193,3 +193,85 @@ fn publish_clone_and_read_on_s3() {
         json(&cache, &["info", &url, "demo", "--json"])["version"]
     );
 }
+
+/// The binary with no AWS variable of this environment, pointed at the test server by options.
+fn anonymous(cache: &Path, args: &[&str]) -> Output {
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_porepatch"));
+    for (key, _) in std::env::vars_os() {
+        if key.to_string_lossy().starts_with("AWS_") {
+            cmd.env_remove(key);
+        }
+    }
+    cmd.args(args)
+        .args(["--cache-dir", s(cache)])
+        .args([
+            "--store-option",
+            &format!("endpoint={}", remote_common::s3_endpoint()),
+        ])
+        .args([
+            "--store-option",
+            "allow_http=true",
+            "--store-option",
+            "region=us-east-1",
+        ])
+        .env("SOURCE_DATE_EPOCH", EPOCH)
+        .output()
+        .expect("spawn porepatch")
+}
+
+/// With no credentials anywhere, the first command says where they come from and how to read
+/// a public bucket, before any request (so never from the instance-metadata address); with
+/// `skip_signature=true` the same bucket reads.
+#[test]
+fn without_credentials_the_error_names_their_sources_and_public_reads_work() {
+    let dir = tempfile::tempdir().unwrap();
+    let cache = dir.path().join("cache");
+    let local = dir.path().join("local");
+    let bucket = remote_common::new_bucket("anon");
+    remote_common::make_public(&bucket);
+    let url = format!("s3://{bucket}/porepatch");
+    ok(
+        &cache,
+        &[
+            "demo",
+            "--procedural",
+            "--out",
+            s(&local),
+            "--subjects",
+            "2",
+            "--labels",
+            "40",
+        ],
+    );
+    ok(&cache, &["push", s(&local), &url, "demo"]);
+
+    let refused = anonymous(&cache, &["info", &url, "demo"]);
+    let said = stderr(&refused);
+    assert_eq!(refused.status.code(), Some(2), "{said}");
+    for words in [
+        "credentials for s3://",
+        "AWS_ACCESS_KEY_ID",
+        "AWS_WEB_IDENTITY_TOKEN_FILE",
+        "instance_metadata=true",
+        "skip_signature=true",
+    ] {
+        assert!(said.contains(words), "missing {words:?} in: {said}");
+    }
+    assert!(!said.contains("169.254"), "{said}");
+
+    let public = anonymous(
+        &cache,
+        &[
+            "info",
+            &url,
+            "demo",
+            "--json",
+            "--store-option",
+            "skip_signature=true",
+        ],
+    );
+    assert!(public.status.success(), "{}", stderr(&public));
+    let info: Value = serde_json::from_str(&stdout(&public)).unwrap();
+    let local_info = json(&cache, &["info", s(&local), "demo", "--json"]);
+    assert_eq!(info["version"], local_info["version"]);
+}

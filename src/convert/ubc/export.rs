@@ -5,7 +5,7 @@
 //! export of that directory, once that process is gone.
 
 use std::fmt::Write as _;
-use std::fs::{self, File};
+use std::fs;
 use std::io::Write as _;
 use std::path::{Path, PathBuf};
 
@@ -18,7 +18,7 @@ use crate::error::{Error, Result};
 use crate::format::{PairRow, PATCH_BYTES};
 use crate::load::Dataset;
 use crate::progress::Progress;
-use crate::store::process_is_gone;
+use crate::store::{fsutil, process_is_gone};
 use crate::writer::pairs::{random_pairs, PairUniverse};
 
 /// The largest m50 file export writes (its patch ids are u32 like the format's).
@@ -39,15 +39,9 @@ impl Drop for TempDir {
 }
 
 fn write_synced(path: &Path, bytes: &[u8]) -> Result<()> {
-    let mut f = File::create(path).map_err(|e| Error::io(path, e))?;
+    let mut f = fsutil::create_new(path)?;
     f.write_all(bytes).map_err(|e| Error::io(path, e))?;
-    f.sync_all().map_err(|e| Error::io(path, e))
-}
-
-fn sync_dir(path: &Path) -> Result<()> {
-    File::open(path)
-        .and_then(|d| d.sync_all())
-        .map_err(|e| Error::io(path, e))
+    fsutil::sync_file(&f, path)
 }
 
 /// The output's parent, base name and torchvision cache path; checks the target is usable.
@@ -194,10 +188,10 @@ pub fn export_ubc(
             origin,
         });
     }
-    sync_dir(&tmp.path)?;
+    fsutil::sync_dir(&tmp.path)?;
 
     let removed_cache = if cache.exists() {
-        fs::remove_file(&cache).map_err(|e| Error::io(&cache, e))?;
+        fsutil::remove_file(&cache).map_err(|e| Error::io(&cache, e))?;
         Some(cache)
     } else {
         None
@@ -205,7 +199,7 @@ pub fn export_ubc(
     publish(&tmp.path, out, &parent, &base)?;
     let mut tmp = tmp;
     tmp.armed = false;
-    sync_dir(&parent)?;
+    fsutil::sync_dir(&parent)?;
     Ok(ExportReport {
         dir: out.to_path_buf(),
         patches: n,
@@ -235,7 +229,7 @@ fn remove_dead_leftovers(parent: &Path, base: &str) -> Result<()> {
         if let Some(pid) = pid {
             if process_is_gone(pid) {
                 let path = entry.path();
-                fs::remove_dir_all(&path).map_err(|e| Error::io(&path, e))?;
+                fsutil::remove_dir_all(&path).map_err(|e| Error::io(&path, e))?;
             }
         }
     }
@@ -251,18 +245,18 @@ fn publish(tmp: &Path, out: &Path, parent: &Path, base: &str) -> Result<()> {
             .next()
             .is_none();
     if !out.exists() || empty_dir {
-        return fs::rename(tmp, out).map_err(|e| Error::io(out, e));
+        return fsutil::rename(tmp, out);
     }
     let old = parent.join(format!(".{base}.old-{}", std::process::id()));
     if old.exists() {
-        fs::remove_dir_all(&old).map_err(|e| Error::io(&old, e))?;
+        fsutil::remove_dir_all(&old).map_err(|e| Error::io(&old, e))?;
     }
-    fs::rename(out, &old).map_err(|e| Error::io(out, e))?;
-    if let Err(e) = fs::rename(tmp, out) {
+    fsutil::rename(out, &old)?;
+    if let Err(e) = fsutil::rename(tmp, out) {
         let _ = fs::rename(&old, out);
-        return Err(Error::io(out, e));
+        return Err(e);
     }
-    fs::remove_dir_all(&old).map_err(|e| Error::io(&old, e))
+    fsutil::remove_dir_all(&old).map_err(|e| Error::io(&old, e))
 }
 
 /// The m50 sizes to write, ascending and unique (module docs, rule 1).

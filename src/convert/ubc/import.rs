@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use rayon::prelude::*;
 use serde_json::Value;
 
-use super::bmp::{decode_sheet, CELLS};
+use super::bmp::{decode_sheet, CELLS, SHEET_SIZE};
 use super::m50::{self, select, Segment};
 use super::{ImportOptions, ImportReport, IMPORT_BUILDER};
 use crate::error::{Error, Result};
@@ -35,6 +35,27 @@ fn read_text(path: &Path) -> Result<String> {
     })
 }
 
+/// Every sheet holds at least its 1024 × 1024 pixel bytes (an uncompressed 8-bit BMP), checked
+/// before the patches' buffer is allocated: a directory of empty sheet files and a long
+/// `info.txt` must not size gigabytes.
+fn check_sheet_sizes(sheets: &[PathBuf]) -> Result<()> {
+    let least = (SHEET_SIZE * SHEET_SIZE) as u64;
+    for path in sheets {
+        let len = fs::metadata(path).map_err(|e| Error::io(path, e))?.len();
+        if len < least {
+            // Small enough to read: the sheet decoder says what is wrong with it, if it can.
+            let bytes = fs::read(path).map_err(|e| Error::io(path, e))?;
+            decode_sheet(path, &bytes)?;
+            return Err(Error::parse(
+                path,
+                "file size",
+                format!("{len} bytes: a UBC patch sheet is an uncompressed 1024×1024 8-bit BMP of at least {least} bytes"),
+            ));
+        }
+    }
+    Ok(())
+}
+
 /// The point id (first column) of every `info.txt` line.
 fn read_info(path: &Path) -> Result<Vec<u64>> {
     read_text(path)?
@@ -59,7 +80,8 @@ fn read_interest(path: &Path) -> Result<Vec<(u32, f32, f32)>> {
         .lines()
         .enumerate()
         .map(|(k, line)| {
-            let cols: Vec<&str> = line.split_ascii_whitespace().collect();
+            // Only the three columns read (a line of many fields costs no more than a short one).
+            let cols: Vec<&str> = line.split_ascii_whitespace().take(3).collect();
             let parsed = (cols.len() >= 3)
                 .then(|| {
                     let image = cols[0].parse::<u32>().ok()?;
@@ -224,7 +246,9 @@ pub fn import_ubc(
         inv[i as usize] = k as u32;
     }
 
+    check_sheet_sizes(&sheets)?;
     progress.stage("import ubc sheets", n as u64);
+    // Bounded by the sheets' own bytes (checked above): n ≤ 256 × sheets, each ≥ 1 MiB.
     let mut pixels = vec![0u8; n * PATCH_BYTES];
     for batch in sheets.chunks(BATCH).enumerate() {
         let (b, paths) = batch;

@@ -84,7 +84,8 @@ pub(super) fn parse(path: &Path, text: &str, info: &[u64]) -> Result<Vec<PairRow
     let mut out = Vec::new();
     for (k, line) in text.lines().enumerate() {
         let record = format!("line {}", k + 1);
-        let cols: Vec<&str> = line.split_ascii_whitespace().collect();
+        // Only the five columns read: a line of a million fields costs no more than a short one.
+        let cols: Vec<&str> = line.split_ascii_whitespace().take(5).collect();
         if cols.len() < 5 {
             return Err(Error::parse(
                 path,

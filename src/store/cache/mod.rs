@@ -448,7 +448,7 @@ fn same_inode(a: &fs::Metadata, b: &fs::Metadata) -> bool {
 }
 
 fn remove_if_present(path: &Path) -> Result<()> {
-    match fs::remove_file(path) {
+    match fsutil::remove_file(path) {
         Err(e) if !is_not_found(&e) => Err(Error::io(path, e)),
         _ => Ok(()),
     }

@@ -18,6 +18,10 @@ struct Tuning {
     retry_timeout: Duration,
     concurrency: usize,
     part_bytes: usize,
+    /// S3 only: credentials may come from the instance-metadata service (an EC2 instance's
+    /// role). Off unless asked for, so that a machine without credentials says so at once
+    /// instead of failing on a request to 169.254.169.254.
+    instance_metadata: bool,
 }
 
 /// In-process `memory://NAME` stores: one per name for the life of the process, so that opening
@@ -48,6 +52,7 @@ fn tuning(
         retry_timeout: Duration::from_secs(60),
         concurrency: 8,
         part_bytes: super::DEFAULT_PART_BYTES,
+        instance_metadata: false,
     };
     let mut rest = Vec::new();
     for (key, value) in settings {
@@ -71,6 +76,10 @@ fn tuning(
                     _ => return Err(setting_error(url, key, value, "a byte size from 5m to 1g")),
                 }
             }
+            "instance_metadata" => {
+                tuning.instance_metadata = truthy(value)
+                    .ok_or_else(|| setting_error(url, key, value, "must be true or false"))?
+            }
             _ => rest.push((key.to_ascii_lowercase(), value.clone())),
         }
     }
@@ -88,6 +97,51 @@ macro_rules! configure {
         }
         builder
     }};
+}
+
+/// `true`/`false` as object_store reads them (`1`, `on`, `yes`, `y` are true too).
+fn truthy(value: &str) -> Option<bool> {
+    match value.to_ascii_lowercase().as_str() {
+        "1" | "true" | "on" | "yes" | "y" => Some(true),
+        "0" | "false" | "off" | "no" | "n" => Some(false),
+        _ => None,
+    }
+}
+
+/// Where S3 credentials come from, for the error when none is found.
+pub(crate) const S3_CREDENTIAL_HELP: &str = "set AWS_ACCESS_KEY_ID and AWS_SECRET_ACCESS_KEY \
+(or the store options access_key_id and secret_access_key), AWS_WEB_IDENTITY_TOKEN_FILE and \
+AWS_ROLE_ARN, AWS_CONTAINER_CREDENTIALS_RELATIVE_URI, or AWS_CONTAINER_CREDENTIALS_FULL_URI and \
+AWS_CONTAINER_AUTHORIZATION_TOKEN_FILE; on an EC2 instance, --store-option instance_metadata=true \
+uses the instance's role; a public bucket needs none: --store-option skip_signature=true (or \
+AWS_SKIP_SIGNATURE=true)";
+
+/// Refuses an S3 store with no source of credentials before any request: object_store would
+/// otherwise fall back to the instance-metadata service, which off EC2 fails (or hangs) with a
+/// message about 169.254.169.254 that names no fix.
+fn check_s3_credentials(
+    url: &url::Url,
+    tuning: &Tuning,
+    config: impl Fn(object_store::aws::AmazonS3ConfigKey) -> Option<String>,
+) -> Result<()> {
+    use object_store::aws::AmazonS3ConfigKey as K;
+    let set = |key| config(key).is_some_and(|v: String| !v.is_empty());
+    let found = set(K::AccessKeyId)
+        || set(K::SecretAccessKey)
+        || (set(K::WebIdentityTokenFile) && set(K::RoleArn))
+        || set(K::ContainerCredentialsRelativeUri)
+        || (set(K::ContainerCredentialsFullUri) && set(K::ContainerAuthorizationTokenFile))
+        || config(K::SkipSignature).and_then(|v| truthy(&v)) == Some(true)
+        || set(K::MetadataEndpoint)
+        || tuning.instance_metadata;
+    if found {
+        return Ok(());
+    }
+    Err(Error::input(
+        format!("credentials for {url}"),
+        "none found",
+        S3_CREDENTIAL_HELP,
+    ))
 }
 
 fn backend_error(url: &url::Url, source: object_store::Error) -> Error {
@@ -127,6 +181,7 @@ pub(crate) fn connect(url: &url::Url, settings: &[(String, String)]) -> Result<R
             use object_store::aws::{AmazonS3Builder, AmazonS3ConfigKey};
             let b = AmazonS3Builder::from_env().with_url(url.as_str());
             let b = configure!(b, AmazonS3ConfigKey, url, &settings);
+            check_s3_credentials(url, &tuning, |key| b.get_config_value(&key))?;
             (
                 Arc::new(b.with_retry(retry).build().map_err(fail)?),
                 Backend::S3,

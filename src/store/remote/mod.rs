@@ -6,6 +6,7 @@ mod connect;
 mod upload;
 
 use std::io::Write;
+use std::path::Path;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 
@@ -16,6 +17,7 @@ use object_store::{ObjectStore, ObjectStoreExt, PutMode, PutOptions, PutPayload,
 
 pub(crate) use connect::connect;
 
+use super::failpoint::Step;
 use crate::error::{Error, Result};
 
 /// Objects above the part size are uploaded in parts of this size (all but the last); smaller
@@ -263,6 +265,7 @@ impl Remote {
             mode,
             ..PutOptions::default()
         };
+        self.step(Step::RemoteCondPut, rel)?;
         let key = self.key(rel);
         let payload = PutPayload::from(Bytes::from(bytes));
         match self.block_on(self.store.put_opts(&key, payload, opts))? {
@@ -275,6 +278,7 @@ impl Remote {
 
     /// Writes `bytes` at `rel` unconditionally (one PUT: readers see the old or the new value).
     pub(crate) fn put(&self, rel: &str, bytes: Vec<u8>) -> Result<()> {
+        self.step(Step::RemotePut, rel)?;
         let key = self.key(rel);
         let payload = PutPayload::from(Bytes::from(bytes));
         self.block_on(self.store.put(&key, payload))?
@@ -303,10 +307,18 @@ impl Remote {
 
     /// Deletes `rel` (absent is fine).
     pub(crate) fn delete(&self, rel: &str) -> Result<()> {
+        self.step(Step::RemoteDelete, rel)?;
         let key = self.key(rel);
         match self.block_on(self.store.delete(&key))? {
             Ok(()) | Err(object_store::Error::NotFound { .. }) => Ok(()),
             Err(e) => Err(self.error("delete", rel, e)),
         }
+    }
+}
+
+impl Remote {
+    /// Passes durable step `step` on key `rel` (test failpoints; nothing otherwise).
+    pub(crate) fn step(&self, step: Step, rel: &str) -> Result<()> {
+        super::failpoint::hit(step, &rel).map_err(|e| Error::io(Path::new(rel), e))
     }
 }

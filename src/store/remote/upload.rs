@@ -23,6 +23,7 @@ impl Remote {
     /// Uploads the file at `path` (`size` bytes) to `rel`. A failed multipart upload is
     /// aborted, so no parts linger.
     pub(crate) fn upload_file(&self, rel: &str, path: &Path, size: u64) -> Result<()> {
+        self.step(crate::store::failpoint::Step::RemotePut, rel)?;
         let key = self.key(rel);
         if size <= self.part_bytes as u64 {
             let bytes = bytes::Bytes::from(std::fs::read(path).map_err(|e| Error::io(path, e))?);
