@@ -16,9 +16,11 @@ BIN="${POREPATCH_BIN:?the porepatch binary, to write the seed version}"
 export RUSTFLAGS="-Cpasses=sancov-module -Cllvm-args=-sanitizer-coverage-level=4 \
 -Cllvm-args=-sanitizer-coverage-inline-8bit-counters -Cllvm-args=-sanitizer-coverage-pc-table \
 -Cllvm-args=-sanitizer-coverage-trace-compares --cfg fuzzing -Cdebug-assertions"
-# Dependencies built at opt-level 1: a third of the build time, speed enough for the runs.
+# An explicit --target keeps the flags off build scripts and proc macros (as cargo-fuzz does).
+# Opt-level 1: a fraction of the build time, speed enough for the runs.
+HOST=$(rustc -vV | sed -n 's/^host: //p')
 CARGO_PROFILE_RELEASE_OPT_LEVEL=1 CARGO_TARGET_DIR="$TARGET_DIR" \
-  cargo build --release --quiet --bins
+  cargo build --release --quiet --bins --target "$HOST"
 TARGETS=$(sed -n 's/^name = "\(.*\)"$/\1/p' Cargo.toml | grep -v '^porepatch-fuzz$')
 
 WORK=$(mktemp -d)
@@ -36,7 +38,7 @@ done
 
 for t in $TARGETS; do
   printf 'fuzz %-14s ' "$t"
-  if ! "$TARGET_DIR/release/$t" "$WORK/corpus/$t" -runs="$RUNS" -seed=1 -max_len=65536 \
+  if ! "$TARGET_DIR/$HOST/release/$t" "$WORK/corpus/$t" -runs="$RUNS" -seed=1 -max_len=65536 \
       -rss_limit_mb=512 -malloc_limit_mb=512 -timeout=30 -print_final_stats=1 \
       -artifact_prefix="$WORK/" >"$WORK/$t.log" 2>&1; then
     echo "FAILED"
@@ -46,7 +48,7 @@ for t in $TARGETS; do
     done
     exit 1
   fi
-  grep -o 'stat::number_of_executed_units: [0-9]*\|stat::peak_rss_mb: [0-9]*' "$WORK/$t.log" \
-    | tr '\n' ' '
+  grep -o 'stat::number_of_executed_units: *[0-9]*\|stat::peak_rss_mb: *[0-9]*' "$WORK/$t.log" \
+    | tr -s ' \n' '  '
   echo
 done
