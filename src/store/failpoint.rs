@@ -11,7 +11,7 @@
 //!
 //! Tests run a command once with the log to count its K steps, then K times with
 //! `POREPATCH_FAILPOINT=1..=K`, and check the store after each crash (tools/tests/crash_trials.rs).
-//! [`arm`] sets the same from inside a process.
+//! `arm` and `steps` (with the feature) set and read the same from inside a process.
 
 /// A durable step: the operations whose order makes a writer crash-safe.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
