@@ -485,6 +485,48 @@ fn zstd_corrupted_objects_are_reported() {
     }
 }
 
+/// `raw` as one zstd frame of raw blocks whose header declares a window of 2^`window_log` bytes
+/// and no content size.
+fn zstd_frame_with_window(raw: &[u8], window_log: u8) -> Vec<u8> {
+    let mut out = vec![0x28, 0xb5, 0x2f, 0xfd, 0x00, (window_log - 10) << 3];
+    let blocks: Vec<&[u8]> = raw.chunks(128 << 10).collect();
+    for (k, block) in blocks.iter().enumerate() {
+        let last = u32::from(k + 1 == blocks.len());
+        let header = ((block.len() as u32) << 3) | last; // a raw block
+        out.extend_from_slice(&header.to_le_bytes()[..3]);
+        out.extend_from_slice(block);
+    }
+    out
+}
+
+/// A frame declaring a 128 MiB window for an object of a few KB is refused before the decoder
+/// allocates it (SPEC.md §7), although its bytes are the object's own.
+#[test]
+fn zstd_frames_with_oversized_windows_are_refused() {
+    for kind in KINDS {
+        let fx = fixture(Encoding::Zstd);
+        let id = fx.object(kind);
+        let raw = zstd::decode_all(&std::fs::read(fx.path(kind)).unwrap()[..]).unwrap();
+        let honest = zstd_frame_with_window(&raw, 20);
+        std::fs::write(fx.path(kind), &honest).unwrap();
+        assert!(
+            load(&fx, kind, false).is_ok(),
+            "{kind}: a 1 MiB window is fine"
+        );
+        std::fs::write(fx.path(kind), zstd_frame_with_window(&raw, 27)).unwrap();
+        let _ = std::fs::remove_dir_all(fx.store.root().join("cache"));
+        match load(&fx, kind, false) {
+            Err(Error::BadCompression {
+                id: got, reason, ..
+            }) => {
+                assert_eq!(got, id.to_hex());
+                assert!(reason.contains("memory"), "{kind}: {reason}");
+            }
+            other => panic!("{kind}: {other:?}"),
+        }
+    }
+}
+
 #[test]
 fn zstd_decompression_bombs_are_stopped() {
     // 1024 blocks = 128 MiB decoded: over every declared size and the 64 MiB manifest limit.

@@ -101,6 +101,16 @@ impl Encoding {
 }
 
 /// The exact bytes of `porepatch-store.json` for a store of `encoding` (SPEC.md §2.2).
+/// The largest zstd window (log2) a decoder accepts for an object of at most `bound` bytes
+/// (SPEC.md §7): a frame may declare a window of up to 2^31 bytes whatever its content, and the
+/// decoder allocates it. No object needs a window beyond its own size; small ones may use up to
+/// 2^23 (what a streaming encoder at a high level picks; this store's writer, level 1, uses 2^19).
+pub(crate) fn zstd_window_log(bound: u64) -> u32 {
+    // ceil(log2(bound)), as u32 (at most 64).
+    let needed = u64::BITS - bound.saturating_sub(1).leading_zeros();
+    needed.clamp(23, 27)
+}
+
 fn config_bytes(encoding: Encoding) -> String {
     format!(
         "{{\"encoding\":\"{}\",\"format\":\"{STORE_FORMAT}\"}}\n",
@@ -542,8 +552,14 @@ impl Store {
         Ok((hash, size))
     }
 
-    /// Opens a reader over the decoded bytes of object `id`.
-    fn raw_reader(&self, id: &ObjectId, kind: &str) -> Result<(Box<dyn Read>, PathBuf)> {
+    /// Opens a reader over the decoded bytes of object `id`, of at most `bound` bytes (which
+    /// caps the zstd window the decoder may allocate).
+    fn raw_reader(
+        &self,
+        id: &ObjectId,
+        kind: &str,
+        bound: u64,
+    ) -> Result<(Box<dyn Read>, PathBuf)> {
         let path = self.object_path(id);
         let file = File::open(&path).map_err(|e| {
             if is_not_found(&e) {
@@ -558,7 +574,13 @@ impl Store {
         })?;
         let reader: Box<dyn Read> = match self.encoding {
             Encoding::Raw => Box::new(file),
-            Encoding::Zstd => Box::new(zstd::Decoder::new(file).map_err(|e| Error::io(&path, e))?),
+            Encoding::Zstd => {
+                let mut decoder = zstd::Decoder::new(file).map_err(|e| Error::io(&path, e))?;
+                decoder
+                    .window_log_max(zstd_window_log(bound))
+                    .map_err(|e| Error::io(&path, e))?;
+                Box::new(decoder)
+            }
         };
         Ok((reader, path))
     }
@@ -573,8 +595,8 @@ impl Store {
         limit: u64,
         out: &mut dyn Write,
     ) -> Result<u64> {
-        let (reader, path) = self.raw_reader(id, kind)?;
         let bound = expected.unwrap_or(limit);
+        let (reader, path) = self.raw_reader(id, kind, bound)?;
         let mut limited = reader.take(bound.saturating_add(1));
         let mut hashing = fsutil::HashingWriter::new(out);
         let copied =

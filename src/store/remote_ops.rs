@@ -148,8 +148,11 @@ impl Store {
         let found = match self.encoding {
             Encoding::Raw => r.remote.download(&key, limit, out)?,
             Encoding::Zstd => {
-                let mut decoder = zstd::stream::write::Decoder::new(out)
-                    .map_err(|e| Error::io(format!("<zstd decoder for {key}>"), e))?;
+                let decoder_error = |e| Error::io(format!("<zstd decoder for {key}>"), e);
+                let mut decoder = zstd::stream::write::Decoder::new(out).map_err(decoder_error)?;
+                decoder
+                    .window_log_max(super::zstd_window_log(raw_size))
+                    .map_err(decoder_error)?;
                 let found = r.remote.download(&key, limit, &mut decoder)?;
                 decoder.flush().map_err(|e| Error::BadCompression {
                     id: id.to_hex(),
