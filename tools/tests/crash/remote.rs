@@ -1,7 +1,7 @@
-//! Crash trials against remote stores: `push` to and `clone` from the S3 test server (moto, on
-//! loopback; the tests fail when it does not answer), the verified cache a reader fills from
-//! it, and — in process, since a `memory://` store dies with its process — a push to a memory
-//! store failed at each of its durable steps (`Armed::Error`).
+//! Crash trials against remote stores: `push` to, `gc` on, `pull` and `clone` from the S3 test
+//! server (moto, on loopback; the tests fail when it does not answer), the verified cache a
+//! reader fills from it, and — in process, since a `memory://` store dies with its process — a
+//! push to a memory store failed at each of its durable steps (`Armed::Error`).
 
 #[path = "../../../tests/remote_common/mod.rs"]
 mod remote_common;
@@ -99,6 +99,30 @@ fn crashed_pushes_clones_and_cache_fills_on_s3_recover() {
         20_000,
     );
     assert_eq!(bucket.read_ref("c").unwrap(), Some(c));
+
+    // gc on the bucket (no grace): c's own objects made garbage again before each run, and the
+    // CLI's cache (where gc's marking caches the manifests it reads) emptied.
+    let src = Store::open(&path).unwrap();
+    let garbage = || {
+        let options = TransferOptions::default().force(true).jobs(1);
+        transfer(&src, &bucket, &["c".to_string()], &options, &NoProgress).unwrap();
+        set(&bucket, "c", p);
+        let _ = std::fs::remove_dir_all(&cli_cache);
+    };
+    set(&bucket, "c", p);
+    run_trials(
+        &Subject {
+            name: "gc (S3)",
+            args: with_cache(&["gc", &url, "--grace", "0s"]),
+            store: &bucket,
+            moves: None,
+            reset: &garbage,
+            check: &|_, _| {},
+        },
+        23_000,
+    );
+    garbage();
+    set(&bucket, "c", c);
 
     // pull: ref `c` of a local store moved (forced) from p to c, from the bucket.
     let local = dir.path().join("pulled");
