@@ -21,24 +21,26 @@ pub fn temp_path(dir: &Path, suffix: &str) -> PathBuf {
     dir.join(format!("{}-{n}-{nanos:09}.{suffix}", std::process::id()))
 }
 
-/// Removes the temp files in `dir` (named by [`temp_path`]) whose process no longer runs: a
-/// crashed writer's leftovers in a directory that no `gc` sweeps (a remote store's local work
-/// directory). Where liveness cannot be told, nothing is removed.
-pub fn remove_dead_temps(dir: &Path) -> Result<()> {
+/// Removes the temp files in `dir` named by [`temp_path`] with `suffix` whose process no longer
+/// runs: a crashed writer's leftovers (the cache's fetches, a remote store's staged uploads).
+/// Only such names are touched; where liveness cannot be told, nothing is removed.
+pub fn remove_dead_temps(dir: &Path, suffix: &str) -> Result<()> {
     let entries = match fs::read_dir(dir) {
         Ok(entries) => entries,
         Err(e) if is_not_found(&e) => return Ok(()),
         Err(e) => return Err(Error::io(dir, e)),
     };
+    let dot_suffix = format!(".{suffix}");
     for entry in entries {
         let entry = entry.map_err(|e| Error::io(dir, e))?;
         let name = entry.file_name();
         let pid = name
             .to_str()
+            .and_then(|n| n.strip_suffix(&dot_suffix))
             .and_then(|n| n.split_once('-'))
             .and_then(|(pid, _)| pid.parse::<u32>().ok());
         // Cleanup, not a step of the command's own: not counted by the failpoints.
-        if pid.is_some_and(process_is_gone) && entry.path().is_file() {
+        if pid.is_some_and(process_is_gone) {
             match fs::remove_file(entry.path()) {
                 // Another process swept it first.
                 Err(e) if !is_not_found(&e) => return Err(Error::io(entry.path(), e)),

@@ -100,7 +100,6 @@ impl Encoding {
     }
 }
 
-/// The exact bytes of `porepatch-store.json` for a store of `encoding` (SPEC.md §2.2).
 /// The largest zstd window (log2) a decoder accepts for an object of at most `bound` bytes
 /// (SPEC.md §7): a frame may declare a window of up to 2^31 bytes whatever its content, and the
 /// decoder allocates it. No object needs a window beyond its own size; small ones may use up to
@@ -111,6 +110,7 @@ pub(crate) fn zstd_window_log(bound: u64) -> u32 {
     needed.clamp(23, 27)
 }
 
+/// The exact bytes of `porepatch-store.json` for a store of `encoding` (SPEC.md §2.2).
 fn config_bytes(encoding: Encoding) -> String {
     format!(
         "{{\"encoding\":\"{}\",\"format\":\"{STORE_FORMAT}\"}}\n",

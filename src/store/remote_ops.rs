@@ -55,8 +55,9 @@ impl Store {
         let root = cache_dir.join("stores").join(tag);
         let tmp = root.join("tmp");
         std::fs::create_dir_all(&tmp).map_err(|e| Error::io(&tmp, e))?;
-        // Uploads stage their objects here; a crashed upload's file would stay for ever.
-        fsutil::remove_dead_temps(&tmp)?;
+        // Uploads stage their objects here (`Store::put_inner`); a crashed upload's file would
+        // stay for ever.
+        fsutil::remove_dead_temps(&tmp, "obj")?;
         let origin = PathBuf::from(format!("{}/{CONFIG_FILE}", remote.location()));
         let read_config = || remote.get_small(CONFIG_FILE, MAX_CONFIG_BYTES as u64);
         let mut config = read_config()?;

@@ -15,6 +15,8 @@
 
 mod common;
 mod crash;
+#[path = "../../tests/common/mod.rs"]
+mod lib_common;
 
 use std::path::{Path, PathBuf};
 

@@ -27,9 +27,7 @@ use std::io::{self, BufWriter, Write};
 use std::path::{Path, PathBuf};
 use std::time::SystemTime;
 
-use super::fsutil::{
-    self, create_new, is_not_found, lock_file, process_is_gone, temp_path, HashingWriter,
-};
+use super::fsutil::{self, create_new, is_not_found, lock_file, temp_path, HashingWriter};
 use super::reach::{hash_file, list_fanout};
 use crate::error::{Error, Result};
 use crate::format::ObjectId;
@@ -109,7 +107,7 @@ impl Cache {
             let path = cache.dir.join(sub);
             fs::create_dir_all(&path).map_err(|e| Error::io(&path, e))?;
         }
-        cache.remove_dead_temps()?;
+        fsutil::remove_dead_temps(&cache.dir.join("tmp"), "fetch")?;
         Ok(cache)
     }
 
@@ -395,28 +393,6 @@ impl Cache {
         // never a torn entry (fetches publish by rename).
         remove_if_present(&self.dir.join("locks").join(format!("{}.lock", id.to_hex())))?;
         Ok(true)
-    }
-
-    /// Removes `tmp/<pid>-…` files whose process is gone.
-    fn remove_dead_temps(&self) -> Result<()> {
-        let tmp = self.dir.join("tmp");
-        let listing = fs::read_dir(&tmp).map_err(|e| Error::io(&tmp, e))?;
-        for item in listing {
-            let item = item.map_err(|e| Error::io(&tmp, e))?;
-            let name = item.file_name();
-            let Some(pid) = name
-                .to_str()
-                .and_then(|n| n.strip_suffix(".fetch"))
-                .and_then(|n| n.split('-').next())
-                .and_then(|p| p.parse::<u32>().ok())
-            else {
-                continue;
-            };
-            if process_is_gone(pid) {
-                remove_if_present(&item.path())?;
-            }
-        }
-        Ok(())
     }
 }
 

@@ -109,7 +109,7 @@ fn truthy(value: &str) -> Option<bool> {
 }
 
 /// Where S3 credentials come from, for the error when none is found.
-pub(crate) const S3_CREDENTIAL_HELP: &str = "set AWS_ACCESS_KEY_ID and AWS_SECRET_ACCESS_KEY \
+const S3_CREDENTIAL_HELP: &str = "set AWS_ACCESS_KEY_ID and AWS_SECRET_ACCESS_KEY \
 (or the store options access_key_id and secret_access_key), AWS_WEB_IDENTITY_TOKEN_FILE and \
 AWS_ROLE_ARN, AWS_CONTAINER_CREDENTIALS_RELATIVE_URI, or AWS_CONTAINER_CREDENTIALS_FULL_URI and \
 AWS_CONTAINER_AUTHORIZATION_TOKEN_FILE; on an EC2 instance, --store-option instance_metadata=true \

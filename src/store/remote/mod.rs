@@ -305,6 +305,11 @@ impl Remote {
         })?
     }
 
+    /// Passes durable step `step` on key `rel` (test failpoints; nothing otherwise).
+    pub(crate) fn step(&self, step: Step, rel: &str) -> Result<()> {
+        super::failpoint::hit(step, &rel).map_err(|e| Error::io(Path::new(rel), e))
+    }
+
     /// Deletes `rel` (absent is fine).
     pub(crate) fn delete(&self, rel: &str) -> Result<()> {
         self.step(Step::RemoteDelete, rel)?;
@@ -313,12 +318,5 @@ impl Remote {
             Ok(()) | Err(object_store::Error::NotFound { .. }) => Ok(()),
             Err(e) => Err(self.error("delete", rel, e)),
         }
-    }
-}
-
-impl Remote {
-    /// Passes durable step `step` on key `rel` (test failpoints; nothing otherwise).
-    pub(crate) fn step(&self, step: Step, rel: &str) -> Result<()> {
-        super::failpoint::hit(step, &rel).map_err(|e| Error::io(Path::new(rel), e))
     }
 }

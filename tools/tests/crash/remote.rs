@@ -9,6 +9,7 @@ mod remote_common;
 use std::path::Path;
 
 use super::*;
+use crate::common::s;
 use porepatch::store::failpoint::{self, Armed};
 use porepatch::store::transfer::{transfer, TransferOptions};
 use porepatch::{Encoding, Store, VersionId};
@@ -39,10 +40,6 @@ fn two_versions() -> (tempfile::TempDir, std::path::PathBuf, VersionId, VersionI
     let p = store.read_ref("p").unwrap().unwrap();
     let c = store.read_ref("c").unwrap().unwrap();
     (dir, path, p, c)
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().expect("temp paths are UTF-8")
 }
 
 /// No upload temp is left in the CLI's local work directories of remote stores.
