@@ -156,7 +156,11 @@ def run_limited(argv, cwd):
 def reader_argv(reader: str, store: Path, out: Path):
     if reader == "python open":
         code = (
-            "import sys, porepatch\n"
+            "import sys\n"
+            "try:\n"
+            "    import porepatch\n"
+            "except ImportError:\n"
+            "    sys.exit(99)\n"
             "try:\n"
             "    ds = porepatch.open(sys.argv[1], ref='bad')\n"
             "    len(ds)\n"
@@ -183,6 +187,7 @@ def test_hostile_stores_end_in_a_clear_error_within_the_limit(base, tmp_path, ca
         code, said, rss = run_limited(reader_argv(reader, store, tmp_path), tmp_path)
         problem = next((l for l in said.splitlines() if "error" in l.lower() or "problem" in l.lower()), "")
         print(f"amplification | {case} | {reader} | {rss:.0f} MiB | exit {code} | {problem.strip()[:200]}")
+        assert code != 99, "the porepatch package is not installed (maturin develop, or .ci/run)"
         ok = allowed | ({0} if reader == "info" and not info_reads else set())
         assert code in ok, f"{case}, {reader}: exit {code}\n{said}"
         if code in (1, 2) and 0 not in allowed:
