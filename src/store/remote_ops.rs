@@ -38,6 +38,17 @@ pub(crate) fn stored_bound(encoding: Encoding, raw_size: u64) -> u64 {
     }
 }
 
+/// The most keys a remote listing of `prefix` may hold (SPEC.md §2.8): refs 2^16, build records
+/// 2^20, objects 2^22 (a 64 TiB store of 16 MiB objects). Beyond that, a listing is refused
+/// rather than held: a hostile server could page it for ever.
+pub(super) fn listing_limit(prefix: &str) -> usize {
+    match prefix {
+        "refs" => 1 << 16,
+        "objects" => 1 << 22,
+        _ => 1 << 20,
+    }
+}
+
 impl Store {
     /// Connects to the store at `url`; with `create`, writes its configuration when absent (and
     /// with `exact`, refuses an existing store of another encoding). `None`: no store there.
@@ -108,7 +119,8 @@ impl Store {
         self.remote.as_deref()
     }
 
-    /// Lists keys under `prefix`; a plain HTTP server has no listing, which is said plainly.
+    /// Lists keys under `prefix` (at most [`listing_limit`] of them); a plain HTTP server has no
+    /// listing, which is said plainly.
     pub(super) fn remote_list(&self, r: &RemoteParts, prefix: &str) -> Result<Vec<Meta>> {
         if r.remote.backend.read_only() {
             return Err(Error::Unsupported {
@@ -119,7 +131,7 @@ impl Store {
                 ),
             });
         }
-        r.remote.list(prefix)
+        r.remote.list(prefix, listing_limit(prefix))
     }
 
     pub(super) fn writable(&self, r: &RemoteParts, op: &'static str) -> Result<()> {

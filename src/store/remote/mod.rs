@@ -286,18 +286,27 @@ impl Remote {
             .map_err(|e| self.error("put", rel, e))
     }
 
-    /// Every key under `rel_prefix` (relative keys, sizes, versions, times).
-    pub(crate) fn list(&self, rel_prefix: &str) -> Result<Vec<Meta>> {
-        retried(|| self.list_once(rel_prefix))
+    /// Every key under `rel_prefix` (relative keys, sizes, versions, times), refusing more
+    /// than `max_keys`: a server's listing is paged without end if it says so, and each key is
+    /// held until the listing ends.
+    pub(crate) fn list(&self, rel_prefix: &str, max_keys: usize) -> Result<Vec<Meta>> {
+        retried(|| self.list_once(rel_prefix, max_keys))
     }
 
-    fn list_once(&self, rel_prefix: &str) -> Result<Vec<Meta>> {
+    fn list_once(&self, rel_prefix: &str, max_keys: usize) -> Result<Vec<Meta>> {
         let key = self.key(rel_prefix);
         self.block_on(async {
             let mut out = Vec::new();
             let mut stream = self.store.list(Some(&key));
             while let Some(item) = stream.next().await {
                 let m = item.map_err(|e| self.error("list", rel_prefix, e))?;
+                if out.len() >= max_keys {
+                    return Err(Error::LimitExceeded {
+                        what: format!("{}/{rel_prefix}/: keys listed", self.location),
+                        value: out.len() as u64 + 1,
+                        limit: max_keys as u64,
+                    });
+                }
                 out.push(self.meta(&m));
             }
             out.sort_by(|a, b| a.key.cmp(&b.key));
