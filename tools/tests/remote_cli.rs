@@ -275,3 +275,76 @@ fn without_credentials_the_error_names_their_sources_and_public_reads_work() {
     let local_info = json(&cache, &["info", s(&local), "demo", "--json"]);
     assert_eq!(info["version"], local_info["version"]);
 }
+
+/// Azure and GCS, like S3: with no credentials in the environment, options or `$HOME`, the first
+/// command lists their sources and stops before any request (so never at the instance-metadata
+/// address); the same options reach the backend once a source is named (here an unreachable
+/// endpoint on loopback, so the error is a connection error, not the credential check).
+#[test]
+fn azure_and_gcs_without_credentials_name_their_sources_before_any_request() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = |args: &[&str]| {
+        let mut cmd = Command::new(env!("CARGO_BIN_EXE_porepatch"));
+        for (key, _) in std::env::vars_os() {
+            let key_s = key.to_string_lossy();
+            if key_s.starts_with("AZURE") || key_s.starts_with("GOOGLE") {
+                cmd.env_remove(key);
+            }
+        }
+        cmd.env("HOME", dir.path())
+            .args(args)
+            .args(["--cache-dir", s(&dir.path().join("cache"))])
+            .output()
+            .expect("spawn porepatch")
+    };
+    let cases: [(&str, &[&str], &str); 2] = [
+        (
+            "az://container/pp",
+            &[
+                "AZURE_STORAGE_ACCOUNT_KEY",
+                "AZURE_USE_AZURE_CLI",
+                "skip_signature=true",
+            ],
+            "account_name=devstoreaccount1",
+        ),
+        (
+            "gs://bucket/pp",
+            &[
+                "GOOGLE_SERVICE_ACCOUNT",
+                "application-default",
+                "skip_signature=true",
+            ],
+            "base_url=http://127.0.0.1:9",
+        ),
+    ];
+    for (url, words, option) in cases {
+        let refused = run(&["info", url, "demo", "--store-option", option]);
+        let said = stderr(&refused);
+        assert_eq!(refused.status.code(), Some(2), "{url}: {said}");
+        assert!(said.contains(&format!("credentials for {url}")), "{said}");
+        for w in words.iter().chain(&["instance_metadata=true"]) {
+            assert!(said.contains(w), "{url}: missing {w:?} in: {said}");
+        }
+        assert!(!said.contains("169.254"), "{said}");
+    }
+    // Named credentials pass the check: the error is then the backend's own.
+    let azure = run(&[
+        "info",
+        "az://container/pp",
+        "demo",
+        "--store-option",
+        "account_name=devstoreaccount1",
+        "--store-option",
+        "skip_signature=true",
+        "--store-option",
+        "endpoint=http://127.0.0.1:9",
+        "--store-option",
+        "allow_http=true",
+        "--store-option",
+        "retries=0",
+    ]);
+    let said = stderr(&azure);
+    assert_ne!(azure.status.code(), Some(0), "{said}");
+    assert!(!said.contains("credentials for"), "{said}");
+    assert!(!said.contains("169.254"), "{said}");
+}

@@ -18,8 +18,8 @@ struct Tuning {
     retry_timeout: Duration,
     concurrency: usize,
     part_bytes: usize,
-    /// S3 only: credentials may come from the instance-metadata service (an EC2 instance's
-    /// role). Off unless asked for, so that a machine without credentials says so at once
+    /// Credentials may come from the cloud's instance-metadata service (an EC2 instance's role,
+    /// an Azure VM's managed identity, a GCE instance's service account). Off unless asked for, so that a machine without credentials says so at once
     /// instead of failing on a request to 169.254.169.254.
     instance_metadata: bool,
 }
@@ -116,32 +116,86 @@ AWS_CONTAINER_AUTHORIZATION_TOKEN_FILE; on an EC2 instance, --store-option insta
 uses the instance's role; a public bucket needs none: --store-option skip_signature=true (or \
 AWS_SKIP_SIGNATURE=true)";
 
-/// Refuses an S3 store with no source of credentials before any request: object_store would
-/// otherwise fall back to the instance-metadata service, which off EC2 fails (or hangs) with a
-/// message about 169.254.169.254 that names no fix.
-fn check_s3_credentials(
-    url: &url::Url,
-    tuning: &Tuning,
-    config: impl Fn(object_store::aws::AmazonS3ConfigKey) -> Option<String>,
-) -> Result<()> {
+/// Where Azure credentials come from, for the error when none is found.
+const AZURE_CREDENTIAL_HELP: &str = "set AZURE_STORAGE_ACCOUNT_KEY, AZURE_STORAGE_SAS_KEY or \
+AZURE_STORAGE_TOKEN (or the store options access_key, sas_key, token), AZURE_CLIENT_ID with \
+AZURE_CLIENT_SECRET or AZURE_FEDERATED_TOKEN_FILE and AZURE_TENANT_ID, or AZURE_USE_AZURE_CLI=true; \
+on an Azure VM, --store-option instance_metadata=true uses its managed identity; a public \
+container needs none: --store-option skip_signature=true";
+
+/// Where GCS credentials come from, for the error when none is found.
+const GCS_CREDENTIAL_HELP: &str = "set GOOGLE_SERVICE_ACCOUNT (a key file's path), \
+GOOGLE_SERVICE_ACCOUNT_KEY (the key itself) or GOOGLE_APPLICATION_CREDENTIALS (or the store \
+options service_account, service_account_key, application_credentials, bearer_token), or run \
+`gcloud auth application-default login`; on a GCE instance, --store-option \
+instance_metadata=true uses its service account; a public bucket needs none: --store-option \
+skip_signature=true";
+
+/// Refuses a store with no source of credentials before any request: object_store would
+/// otherwise fall back to the cloud's instance-metadata service, which off a cloud machine
+/// fails (or hangs) with a message about 169.254.169.254 that names no fix.
+fn require_credentials(url: &url::Url, tuning: &Tuning, found: bool, help: &str) -> Result<()> {
+    if found || tuning.instance_metadata {
+        return Ok(());
+    }
+    Err(Error::input(
+        format!("credentials for {url}"),
+        "none found",
+        help,
+    ))
+}
+
+/// Whether an S3 configuration names a source of credentials other than instance metadata.
+fn s3_credentials(config: impl Fn(object_store::aws::AmazonS3ConfigKey) -> Option<String>) -> bool {
     use object_store::aws::AmazonS3ConfigKey as K;
     let set = |key| config(key).is_some_and(|v: String| !v.is_empty());
-    let found = set(K::AccessKeyId)
+    set(K::AccessKeyId)
         || set(K::SecretAccessKey)
         || (set(K::WebIdentityTokenFile) && set(K::RoleArn))
         || set(K::ContainerCredentialsRelativeUri)
         || (set(K::ContainerCredentialsFullUri) && set(K::ContainerAuthorizationTokenFile))
         || config(K::SkipSignature).and_then(|v| truthy(&v)) == Some(true)
         || set(K::MetadataEndpoint)
-        || tuning.instance_metadata;
-    if found {
-        return Ok(());
-    }
-    Err(Error::input(
-        format!("credentials for {url}"),
-        "none found",
-        S3_CREDENTIAL_HELP,
-    ))
+}
+
+/// Whether an Azure configuration names credentials, or a managed identity explicitly (a client,
+/// object or resource id, an MSI endpoint, a credential type), rather than falling back to one.
+fn azure_credentials(
+    config: impl Fn(object_store::azure::AzureConfigKey) -> Option<String>,
+) -> bool {
+    use object_store::azure::AzureConfigKey as K;
+    let set = |key| config(key).is_some_and(|v: String| !v.is_empty());
+    let yes = |key| config(key).and_then(|v: String| truthy(&v)) == Some(true);
+    set(K::AccessKey)
+        || set(K::SasKey)
+        || set(K::Token)
+        || set(K::ClientId)
+        || set(K::ObjectId)
+        || set(K::MsiResourceId)
+        || set(K::MsiEndpoint)
+        || set(K::FabricSessionToken)
+        || config(K::CredentialType).is_some_and(|v| v != "auto")
+        || yes(K::UseEmulator)
+        || yes(K::UseAzureCli)
+        || yes(K::SkipSignature)
+}
+
+/// Whether a GCS configuration names credentials, or gcloud's application-default credentials
+/// file exists (object_store reads it from `$HOME` by itself).
+fn gcs_credentials(config: impl Fn(object_store::gcp::GoogleConfigKey) -> Option<String>) -> bool {
+    use object_store::gcp::GoogleConfigKey as K;
+    let set = |key| config(key).is_some_and(|v: String| !v.is_empty());
+    let adc = std::env::var_os("HOME").is_some_and(|home| {
+        std::path::Path::new(&home)
+            .join(".config/gcloud/application_default_credentials.json")
+            .exists()
+    });
+    set(K::ServiceAccount)
+        || set(K::ServiceAccountKey)
+        || set(K::ApplicationCredentials)
+        || set(K::BearerToken)
+        || config(K::SkipSignature).and_then(|v| truthy(&v)) == Some(true)
+        || adc
 }
 
 fn backend_error(url: &url::Url, source: object_store::Error) -> Error {
@@ -181,7 +235,8 @@ pub(crate) fn connect(url: &url::Url, settings: &[(String, String)]) -> Result<R
             use object_store::aws::{AmazonS3Builder, AmazonS3ConfigKey};
             let b = AmazonS3Builder::from_env().with_url(url.as_str());
             let b = configure!(b, AmazonS3ConfigKey, url, &settings);
-            check_s3_credentials(url, &tuning, |key| b.get_config_value(&key))?;
+            let found = s3_credentials(|key| b.get_config_value(&key));
+            require_credentials(url, &tuning, found, S3_CREDENTIAL_HELP)?;
             (
                 Arc::new(b.with_retry(retry).build().map_err(fail)?),
                 Backend::S3,
@@ -192,6 +247,8 @@ pub(crate) fn connect(url: &url::Url, settings: &[(String, String)]) -> Result<R
             use object_store::gcp::{GoogleCloudStorageBuilder, GoogleConfigKey};
             let b = GoogleCloudStorageBuilder::from_env().with_url(url.as_str());
             let b = configure!(b, GoogleConfigKey, url, &settings);
+            let found = gcs_credentials(|key| b.get_config_value(&key));
+            require_credentials(url, &tuning, found, GCS_CREDENTIAL_HELP)?;
             (
                 Arc::new(b.with_retry(retry).build().map_err(fail)?),
                 Backend::Gcs,
@@ -202,6 +259,8 @@ pub(crate) fn connect(url: &url::Url, settings: &[(String, String)]) -> Result<R
             use object_store::azure::{AzureConfigKey, MicrosoftAzureBuilder};
             let b = MicrosoftAzureBuilder::from_env().with_url(url.as_str());
             let b = configure!(b, AzureConfigKey, url, &settings);
+            let found = azure_credentials(|key| b.get_config_value(&key));
+            require_credentials(url, &tuning, found, AZURE_CREDENTIAL_HELP)?;
             (
                 Arc::new(b.with_retry(retry).build().map_err(fail)?),
                 Backend::Azure,
