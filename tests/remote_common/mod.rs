@@ -162,8 +162,18 @@ pub fn new_bucket(tag: &str) -> String {
 /// Makes `bucket` publicly readable: a bucket policy letting anyone get and list its objects,
 /// as a public dataset bucket has (the S3 server refuses unsigned reads of private objects).
 pub fn make_public(bucket: &str) {
+    allow_anyone(bucket, &["s3:GetObject", "s3:ListBucket"]);
+}
+
+/// A bucket policy letting anyone (unsigned requests, such as [`http_request`]'s) do `actions`.
+pub fn allow_anyone(bucket: &str, actions: &[&str]) {
+    let actions = actions
+        .iter()
+        .map(|a| format!("\"{a}\""))
+        .collect::<Vec<_>>()
+        .join(",");
     let policy = format!(
-        r#"{{"Version":"2012-10-17","Statement":[{{"Effect":"Allow","Principal":"*","Action":["s3:GetObject","s3:ListBucket"],"Resource":["arn:aws:s3:::{bucket}","arn:aws:s3:::{bucket}/*"]}}]}}"#
+        r#"{{"Version":"2012-10-17","Statement":[{{"Effect":"Allow","Principal":"*","Action":[{actions}],"Resource":["arn:aws:s3:::{bucket}","arn:aws:s3:::{bucket}/*"]}}]}}"#
     );
     let status =
         http_request_with_body(s3_endpoint(), "PUT", &format!("/{bucket}?policy"), &policy);

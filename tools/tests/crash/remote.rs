@@ -1,5 +1,6 @@
-//! Crash trials against remote stores: `push` to, `gc` on, `pull` and `clone` from the S3 test
-//! server (moto, on loopback; the tests fail when it does not answer), the verified cache a
+//! Crash trials against remote stores: `push` to, `gc` on, `pull` and `clone` from, `build` and
+//! `build --unit` into the S3 test server (moto, on loopback; the tests fail when it does not
+//! answer), the verified cache a
 //! reader fills from it, and — in process, since a `memory://` store dies with its process — a
 //! push to a memory store failed at each of its durable steps (`Armed::Error`).
 
@@ -245,4 +246,129 @@ fn failed_pushes_to_memory_stores_recover() {
         assert_no_stray_files(&dst, &context);
     }
     eprintln!("crash points push (memory): {steps}");
+}
+
+/// `build` of one synthetic subject into the bucket, over ref `b` (old value: a pushed
+/// procedural version): its shards, tables, manifest and per-subject records are remote puts,
+/// its ref a conditional put. Then `build --unit 0 --units 1` (a cluster's unit writing its
+/// shards and record to the bucket). Before each run the bucket's records (which would let the
+/// re-run skip the subject) and the CLI's cache and work directory are removed.
+#[test]
+fn crashed_builds_into_s3_recover() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let local = dir.path().join("local");
+    run_timed(&strings(&[
+        "demo",
+        "--procedural",
+        "--out",
+        s(&local),
+        "--ref",
+        "p",
+        "--subjects",
+        "1",
+        "--labels",
+        "40",
+        "--views",
+        "2",
+    ]));
+    let ws = dir.path().join("ws");
+    crate::common::small_workspace(&ws);
+    let cli_cache = dir.path().join("cli-cache");
+    let bucket_name = remote_common::new_bucket("crashbuild");
+    // The reset deletes records with unsigned requests.
+    remote_common::allow_anyone(&bucket_name, &["s3:DeleteObject"]);
+    let url = format!("s3://{bucket_name}/pp");
+    let options = remote_common::s3_options(&dir.path().join("test-cache"));
+    let bucket = Store::create_with(&url, Encoding::Zstd, &options).unwrap();
+    let src = Store::open(&local).unwrap();
+    let push = TransferOptions::default().jobs(1);
+    transfer(&src, &bucket, &["p".to_string()], &push, &NoProgress).unwrap();
+    let p = bucket.read_ref("p").unwrap().unwrap();
+    let forget_results = || {
+        for name in bucket.list_records().unwrap() {
+            let key = format!("/{bucket_name}/pp/build-cache/{name}");
+            let status = remote_common::http_request(remote_common::s3_endpoint(), "DELETE", &key);
+            assert!(status == 204 || status == 200, "DELETE {key}: {status}");
+        }
+        let _ = std::fs::remove_dir_all(&cli_cache);
+    };
+    forget_results();
+    let build = [
+        "build",
+        "--workspace",
+        s(&ws),
+        "--store",
+        &url,
+        "--ref",
+        "b",
+        "--cache-dir",
+        s(&cli_cache),
+    ];
+    ref_trials(
+        &bucket,
+        p,
+        "build (into S3)",
+        "b",
+        &build,
+        24_000,
+        &forget_results,
+    );
+    // A unit (of a one-unit build): its shards and record. Its shards are reachable from no ref
+    // until the reducer commits them, so each finished run is committed, which also proves the
+    // re-run's result whole: the commit gives the uninterrupted run's version id.
+    let unit = [
+        "build",
+        "--workspace",
+        s(&ws),
+        "--store",
+        &url,
+        "--units",
+        "1",
+        "--unit",
+        "0",
+        "--cache-dir",
+        s(&cli_cache),
+    ];
+    let commit = strings(&[
+        "build",
+        "--workspace",
+        s(&ws),
+        "--store",
+        &url,
+        "--commit",
+        "--ref",
+        "u",
+        "--cache-dir",
+        s(&cli_cache),
+    ]);
+    // Refs `b` and `u` back at p, so that gc takes the built subject's shards too.
+    let reset_unit = || {
+        set(&bucket, "b", p);
+        set(&bucket, "u", p);
+        forget_results();
+        gc_all(&bucket);
+    };
+    reset_unit();
+    run_timed(&strings(&unit));
+    run_timed(&commit);
+    let want = bucket.read_ref("u").unwrap();
+    reset_unit();
+    let check_unit = |context: &str, finished: bool| {
+        if finished {
+            run_timed(&commit);
+            assert_eq!(bucket.read_ref("u").unwrap(), want, "{context}: commit");
+        }
+    };
+    run_trials(
+        &Subject {
+            name: "build --unit (into S3)",
+            args: strings(&unit),
+            store: &bucket,
+            moves: None,
+            reset: &reset_unit,
+            check: &check_unit,
+        },
+        25_000,
+    );
 }
