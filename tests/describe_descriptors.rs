@@ -114,15 +114,13 @@ fn dimensions_names_and_unit_norms() {
             assert!(out.iter().all(|&x| x >= 0.0), "{name} has negative entries");
         }
     }
-    assert_eq!(SiftConfig::psift().dim(), 512);
-    assert_eq!(PsiftDescriptor::new().config().cells, 8);
-    // The paper's magnification 6 over 8 px cells: σ_k = 4/3 px; psift-m3 keeps SIFT's 3.
+    assert_eq!(PsiftDescriptor::new().dim(), 512);
+    // psift-m3 keeps SIFT's magnification 3 over 8 px cells: σ_k = 8/3 px.
     let pre = |c: &SiftConfig| c.smoothing_sigma;
-    assert!((pre(&SiftConfig::psift()) - ((4.0f32 / 3.0).powi(2) - 0.25).sqrt()).abs() < 1e-6);
     assert!((pre(&SiftConfig::psift_m3()) - ((8.0f32 / 3.0).powi(2) - 0.25).sqrt()).abs() < 1e-6);
-    assert_eq!(SiftConfig::psift().clip, Some(0.2));
     assert_eq!(SiftConfig::psift_m3().clip, Some(0.1));
-    assert_eq!(PsiftDescriptor::m3().name(), "psift-m3");
+    assert_eq!(SiftConfig::psift_m3().dim(), 512);
+    assert_eq!(SiftDescriptor::psift_m3().name(), "psift-m3");
     assert_eq!(RawDescriptor::new().dim(), 1024);
 }
 
@@ -196,15 +194,19 @@ fn step_edges_vote_for_the_gradient_orientation() {
     let sift = SiftDescriptor::sift();
     let psift = PsiftDescriptor::new();
     for (p, bin) in &cases {
-        let (mut h128, mut h512) = (vec![0f32; 128], vec![0f32; 512]);
+        let mut h128 = vec![0f32; 128];
         sift.histogram(patch(p), &mut h128).unwrap();
-        psift.histogram(patch(p), &mut h512).unwrap();
-        for h in [h128, h512] {
+        // psift counts θ = −atan2(Dy, Dx) as the paper's code does (`LOWE_COMPATIBLE`): the
+        // y-axis cases swap bins (+y is bin 6, −y bin 2).
+        let mut h512 = vec![0f32; 512];
+        psift.describe(p, &mut h512).unwrap();
+        let psift_bin = (8 - bin) % 8;
+        for (h, bin) in [(h128, *bin), (h512, psift_bin)] {
             let mass = orientation_mass(&h, 8);
             let total: f64 = mass.iter().sum();
             assert!(total > 0.0);
             assert!(
-                mass[*bin] / total > 0.999,
+                mass[bin] / total > 0.999,
                 "dim {}, bin {bin}: {mass:?}",
                 h.len()
             );
@@ -461,11 +463,11 @@ fn descriptors_separate_matching_from_non_matching_pairs_on_a_demo_version() {
     let fpr = |name: &str| fprs.iter().find(|(n, _)| n == name).unwrap().1;
     assert!(fpr("sift") < fpr("raw"), "{fprs:?}");
     assert!(fpr("psift-m3") < fpr("raw"), "{fprs:?}");
-    // The paper's PSIFT smooths only to σ_k = 4/3 px: on this synthetic skin its gradients are
-    // dominated by pixel noise (as sift with a σ = 1 smoothing, 58 %); it still ranks matches
-    // far better than chance (95 %), and the magnification-3 variant beats it.
+    // The paper's PSIFT (its code's scale space, σ = 2 and 12 px cells, 47.9 % here) ranks
+    // matches far better than chance (95 %); on this synthetic skin the magnification-3
+    // variant, smoothed to σ ≈ 2.6 px, beats it.
     assert!(
-        fpr("psift") < 0.8 && fpr("psift-m3") < fpr("psift"),
+        fpr("psift") < 0.6 && fpr("psift-m3") < fpr("psift"),
         "{fprs:?}"
     );
 }

@@ -8,8 +8,8 @@
 //! | `raw` | [`RawDescriptor`] | 1024 | the patch at 32×32 (exact 2×2 mean), zero-mean, unit L2 norm |
 //! | `sift` | [`SiftDescriptor`] | 128 | Lowe's SIFT for a keypoint at the patch centre whose 4×4 cells cover the patch |
 //! | `rootsift` | [`SiftDescriptor`] | 128 | `sift`, L1-normalized, element-wise square root (Arandjelović & Zisserman 2012) |
-//! | `psift` | [`PsiftDescriptor`] | 512 | PSIFT (Li et al., pore-scale SIFT) with the paper's parameters: 8×8×8 bins over the whole patch, magnification 6 |
-//! | `psift-m3` | [`PsiftDescriptor`] | 512 | `psift` with SIFT's magnification 3 and clip 0.1 (this crate's `psift` before) |
+//! | `psift` | [`PsiftDescriptor`] | 512 | PSIFT (Li et al., pore-scale SIFT) exactly as the paper's code computes it (SPEC.md §4.7): keypoint (31, 31) at σ = 2 of its scale space, 8×8×8 bins of 12 px, magnification 6 |
+//! | `psift-m3` | [`SiftDescriptor`] | 512 | 8×8×8 bins of 8 px over the whole patch, SIFT's magnification 3, clip 0.1 (this crate's `psift` before it followed the paper's code) |
 //!
 //! Behind the `tch` feature, a path ending in `.pt` opens a TorchScript model
 //! (`torchscript::TorchScriptDescriptor`). [`open`] turns a spec string into a descriptor;
@@ -21,8 +21,7 @@
 //! aligned across views) and pre-smooths to the keypoint scale implied by its cell size, as
 //! Lowe's scale space does. On the 2-subject demo version of `tests/describe_descriptors.rs`
 //! (2000 + 2000 pairs) FPR95 is: raw 31.7 %, sift 26.4 %, rootsift 18.9 %, psift-m3 27.8 %,
-//! psift 60.2 % (the paper's light smoothing, σ_k = 4/3 px, leaves noise-dominated gradients on
-//! synthetic skin; sift with a light σ = 1 px smoothing instead: 58 %).
+//! psift 47.9 % (the paper's PSIFT; sift with a light σ = 1 smoothing instead: 58 %).
 //!
 //! ```no_run
 //! use porepatch::describe::{describe_indices, open, ModelOptions};
@@ -107,7 +106,7 @@ pub fn open(spec: &str, options: &ModelOptions) -> Result<Box<dyn Descriptor>> {
         "sift" => return Ok(Box::new(SiftDescriptor::sift())),
         "rootsift" => return Ok(Box::new(SiftDescriptor::rootsift())),
         "psift" => return Ok(Box::new(PsiftDescriptor::new())),
-        "psift-m3" => return Ok(Box::new(PsiftDescriptor::m3())),
+        "psift-m3" => return Ok(Box::new(SiftDescriptor::psift_m3())),
         _ => {}
     }
     if spec.to_ascii_lowercase().ends_with(".pt") {

@@ -5,7 +5,7 @@ use super::{check_buffers, l2_normalize, Descriptor};
 use crate::error::{Error, Result};
 use crate::format::{PATCH_BYTES, PATCH_SIZE};
 
-/// Every parameter of the gradient-histogram family (`sift`, `rootsift`, `psift`).
+/// Every parameter of the gradient-histogram family (`sift`, `rootsift`, `psift-m3`).
 ///
 /// The descriptor of a 64×64 patch, computed as in Lowe (IJCV 2004) and VLFeat's
 /// `vl_sift_calc_raw_descriptor` for a keypoint at the patch centre whose `cells × cells`
@@ -81,31 +81,19 @@ impl SiftConfig {
         }
     }
 
-    /// `psift`: PorePatch's own PSIFT descriptor (reference: the paper's `func_psift.m`, VLFeat
-    /// `vl_siftdescriptor` with `NumSpatialBins 8`, `NumOrientBins 8`, `Magnif 6`, orientation
-    /// fixed to 0): 8×8 cells × 8 orientations = 512-d over the whole patch at full resolution.
-    /// A cell is `Magnif · σ_k` wide, so 8 px cells mean σ_k = 8/6 = 4/3 px and a pre-smoothing
-    /// σ = √((4/3)² − 0.5²) ≈ 1.236 px; σ_window = 32 px (VLFeat: half the grid, 4 cells);
-    /// clip 0.2 (VLFeat's fixed threshold). See [`PsiftDescriptor`](super::PsiftDescriptor).
-    pub fn psift() -> Self {
+    /// `psift-m3`: a 512-d descriptor of the SIFT family over the whole patch at full
+    /// resolution (8×8 cells of 8 px × 8 orientations), the one this crate called `psift`
+    /// before it followed the paper's code ([`PsiftDescriptor`](super::PsiftDescriptor)):
+    /// SIFT's magnification 3 (σ_k = 8/3 px, pre-smoothing √((8/3)² − 0.5²) ≈ 2.62 px),
+    /// σ_window = 32 px and clip 0.1 = 0.2·√(128/512) (Lowe's threshold at the same height
+    /// relative to a uniform descriptor, whose entries are 1/√dim).
+    pub fn psift_m3() -> Self {
         SiftConfig {
             octave: 0,
             cells: 8,
-            smoothing_sigma: scale_space_sigma(8, 0, PSIFT_MAGNIF),
-            ..Self::sift()
-        }
-    }
-
-    /// `psift-m3`: the 512-d descriptor this crate called `psift` before the paper's parameters
-    /// were known: [`psift`](Self::psift) with SIFT's magnification 3 (σ_k = 8/3 px,
-    /// pre-smoothing √((8/3)² − 0.5²) ≈ 2.62 px) and clip 0.1 = 0.2·√(128/512) (Lowe's
-    /// threshold at the same height relative to a uniform descriptor, whose entries are
-    /// 1/√dim).
-    pub fn psift_m3() -> Self {
-        SiftConfig {
             smoothing_sigma: scale_space_sigma(8, 0, SIFT_MAGNIF),
             clip: Some(0.1),
-            ..Self::psift()
+            ..Self::sift()
         }
     }
 
@@ -166,8 +154,6 @@ impl SiftConfig {
 
 /// Lowe's (and VLFeat's default) magnification: a cell is 3σ_k wide.
 const SIFT_MAGNIF: f32 = 3.0;
-/// PSIFT's magnification (`Magnif = 2·3.0` in the paper's `func_psift.m`).
-const PSIFT_MAGNIF: f32 = 6.0;
 
 /// Pre-smoothing (patch pixels) that brings an octave image with 0.5 octave-pixel blur to the
 /// scale σ_k whose `magnif`·σ_k-wide cells tile the 64 px patch `cells` times:
@@ -203,6 +189,11 @@ impl SiftDescriptor {
     /// `rootsift`: [`SiftConfig::rootsift`].
     pub fn rootsift() -> Self {
         Self::known("rootsift", SiftConfig::rootsift())
+    }
+
+    /// `psift-m3`: [`SiftConfig::psift_m3`].
+    pub fn psift_m3() -> Self {
+        Self::known("psift-m3", SiftConfig::psift_m3())
     }
 
     /// A configuration already validated (or built in, valid by construction).

@@ -1,14 +1,16 @@
 """`porepatch.eval.describe` (the built-in gradient-histogram descriptors) against an
-independent numpy implementation of SPEC.md §4, and the invariances PSIFT promises.
+independent numpy implementation of SPEC.md §4.6, `psift` against the paper's own code's output
+(§4.7), and the invariances PSIFT promises.
 
 The numpy code follows the SPEC text, not the Rust code: octave image, Gaussian pre-smoothing to
 the keypoint scale implied by the magnification, central-difference gradients, a Gaussian window,
-trilinear votes, normalize–clip–renormalize. `psift` is the paper's PSIFT (VLFeat descriptor,
-8×8 spatial × 8 orientation bins, magnification 6, upright); `psift-m3` the variant with SIFT's
-magnification 3 and clip 0.1; `sift`/`rootsift` Lowe's 4×4×8.
+trilinear votes, normalize–clip–renormalize. `psift-m3` is the 8×8×8 variant with SIFT's
+magnification 3 and clip 0.1; `sift`/`rootsift` Lowe's 4×4×8. `psift` is checked against the
+descriptors the paper's MATLAB/C code returned for 600 patches (tests/fixtures/psift-official).
 """
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -20,7 +22,6 @@ from porepatch.eval import describe
 CONFIGS = {
     "sift": (1, 4, 8, 3.0, 32.0, 0.2, False),
     "rootsift": (1, 4, 8, 3.0, 32.0, 0.2, True),
-    "psift": (0, 8, 8, 6.0, 32.0, 0.2, False),
     "psift-m3": (0, 8, 8, 3.0, 32.0, 0.1, False),
 }
 
@@ -116,12 +117,21 @@ def test_equals_an_independent_numpy_implementation(name):
         assert abs(np.linalg.norm(g) - 1) < 1e-4
 
 
-def test_psift_is_the_papers_vlfeat_configuration():
-    # Magnification 6 over 8 px cells: σ_k = 4/3 px, so a σ = 1.236 px pre-smoothing.
-    p = textured_patches(1, seed=7)
-    a, b = describe(p, "psift")[0], describe(p, "psift-m3")[0]
-    assert a.shape == b.shape == (512,)
-    assert np.abs(a - b).max() > 1e-2  # different smoothing and clip: not the same descriptor
+FIXTURE = Path(__file__).resolve().parents[1] / "fixtures" / "psift-official"
+
+
+def test_psift_equals_the_papers_code():
+    patches = np.fromfile(FIXTURE / "patches.u8", np.uint8).reshape(600, 64, 64)
+    want = np.fromfile(FIXTURE / "official.f32", "<f4").reshape(600, 512)
+    got = describe(patches, "psift")
+    assert got.shape == (600, 512) and got.dtype == np.float32
+    unit = lambda v: v / np.linalg.norm(v, axis=1, keepdims=True)
+    cos = (unit(got.astype(np.float64)) * unit(want.astype(np.float64))).sum(axis=1)
+    assert cos.min() >= 0.999, cos.min()
+    assert np.abs(unit(got) - unit(want)).max() <= 1e-3
+    # Not the family of §4.6: psift-m3 on the same patches is another descriptor.
+    other = describe(patches[:10], "psift-m3")
+    assert (unit(other) * unit(want[:10])).sum(axis=1).max() < 0.95
 
 
 def test_psift_invariances():
@@ -139,9 +149,11 @@ def test_psift_invariances():
     # Upright, not rotation invariant: a 90° rotation moves the votes by two orientation bins.
     rotated = describe(np.rot90(p.astype(np.uint8), k=1, axes=(1, 2)).copy(), "psift")
     assert ((rotated * base).sum(axis=1)).max() < 0.9
-    # Mirror symmetry of the grid: flipping the patch left-right mirrors cells and orientations.
-    flipped = describe(p[:, :, ::-1].astype(np.uint8).copy(), "psift").reshape(4, 8, 8, 8)
-    mirrored = base.reshape(4, 8, 8, 8)[:, :, ::-1, :][..., (4 - np.arange(8)) % 8]
+    # Mirror symmetry of a centred grid (psift-m3; psift's keypoint is pixel 31, half a pixel
+    # off the centre, as in the paper's code): flipping left-right mirrors cells and orientations.
+    m3 = describe(p.astype(np.uint8), "psift-m3")
+    flipped = describe(p[:, :, ::-1].astype(np.uint8).copy(), "psift-m3").reshape(4, 8, 8, 8)
+    mirrored = m3.reshape(4, 8, 8, 8)[:, :, ::-1, :][..., (4 - np.arange(8)) % 8]
     assert np.abs(flipped - mirrored).max() < 1e-4
 
 
