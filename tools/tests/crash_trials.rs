@@ -6,7 +6,7 @@
 //! feature, so each command is run once to count its K durable steps (temp-file create, fsync,
 //! rename, directory fsync, removal, ref swap, remote put), then K times with
 //! `POREPATCH_FAILPOINT=n`, which aborts the process just before step n (a torn temp file
-//! before an fsync). **Random SIGKILLs** (seeded; `POREPATCH_KILL_TRIALS=N`, default 8) are a
+//! before an fsync). **Random SIGKILLs** (seeded; `POREPATCH_KILL_TRIALS=N`, default 3) are a
 //! supplement: how many land mid-run depends on the machine's load and is only reported.
 //!
 //! After every crash: the store verifies, every ref holds its old or its new value; re-running

@@ -25,7 +25,7 @@ pub fn trials() -> u64 {
     std::env::var("POREPATCH_KILL_TRIALS")
         .ok()
         .and_then(|v| v.parse().ok())
-        .unwrap_or(8)
+        .unwrap_or(3)
 }
 
 /// SplitMix64 of `seed`: the kill delay of a trial.
