@@ -7,6 +7,7 @@ pub mod extract;
 pub mod image;
 pub mod pipeline;
 pub mod psift;
+pub mod psift_code;
 pub mod record;
 pub mod subjects;
 pub mod timing;

@@ -37,7 +37,7 @@
 //! ```
 
 mod hist;
-mod psift;
+pub(crate) mod psift;
 mod raw;
 mod sift;
 #[cfg(feature = "tch")]

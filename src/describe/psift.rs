@@ -119,7 +119,7 @@ impl Descriptor for PsiftDescriptor {
 
 /// `imsmooth`'s kernel for σ: taps exp(−½ j²/σ²) for |j| ≤ ⌈4σ⌉, divided by their sum; none
 /// (a copy) when σ ≤ 0.01.
-fn imsmooth_kernel(sigma: f64) -> Vec<f64> {
+pub(crate) fn imsmooth_kernel(sigma: f64) -> Vec<f64> {
     if sigma <= 0.01 {
         return Vec::new();
     }
@@ -152,7 +152,7 @@ fn scale_space_kernels() -> Vec<Vec<f64>> {
 
 /// `func_dog`'s σ₀, written as it is there (`1/1.6*1.6*2^(1/S)`: the level −1 at 1.6 of
 /// Lowe's convention, scaled back to 1).
-fn sigma0() -> f64 {
+pub(crate) fn sigma0() -> f64 {
     1.0 / 1.6 * 1.6 * 2f64.powf(1.0 / f64::from(LEVELS))
 }
 
