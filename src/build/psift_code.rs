@@ -20,7 +20,7 @@
 //! single precision); bringing the builder onto this one is the next step of issue 29.
 
 use super::image::GrayImage;
-use crate::describe::psift::{imsmooth_kernel, sigma0};
+use crate::describe::psift::{imsmooth_kernel, sigma0, Smoothing};
 
 /// Levels per octave, octaves, first and last Gaussian level (`func_dog`).
 const S: i32 = 8;
@@ -347,20 +347,17 @@ fn dog_space(img: &GrayImage) -> Vec<DogOctave> {
     let dsigma0 = sigma0() * (1.0 - 1.0 / k.powf(2.0)).sqrt();
     let first = ((sigma0() * k.powf(f64::from(SMIN))).powf(2.0) - 0.5f64.powf(2.0)).sqrt();
     let mut out = Vec::with_capacity(OCTAVES);
+    let mut buffers = Smoothing::default();
     for o in 0..OCTAVES {
         let mut levels: Vec<Vec<f64>> = Vec::with_capacity((SMAX - SMIN + 1) as usize);
         levels.push(if o == 0 {
-            smooth(&base, m, n, first)
+            smooth(&base, m, n, first, &mut buffers)
         } else {
             base.clone()
         });
         for s in SMIN + 1..=SMAX {
-            let next = smooth(
-                &levels[levels.len() - 1],
-                m,
-                n,
-                k.powf(f64::from(s)) * dsigma0,
-            );
+            let sigma = k.powf(f64::from(s)) * dsigma0;
+            let next = smooth(&levels[levels.len() - 1], m, n, sigma, &mut buffers);
             levels.push(next);
         }
         let mut data = Vec::with_capacity(m * n * (levels.len() - 1));
@@ -385,28 +382,10 @@ fn dog_space(img: &GrayImage) -> Vec<DogOctave> {
     out
 }
 
-/// `imsmooth` of an M × N column-major image: along the columns, then the rows, edges
-/// replicated, taps summed from the lowest offset up.
-fn smooth(src: &[f64], m: usize, n: usize, sigma: f64) -> Vec<f64> {
-    let kernel = imsmooth_kernel(sigma);
-    if kernel.is_empty() {
-        return src.to_vec();
-    }
-    let pass = |src: &[f64], len: usize, lines: usize| -> Vec<f64> {
-        // Each line of `len` contiguous values filtered, written transposed.
-        let w = kernel.len() / 2;
-        let mut dst = vec![0f64; len * lines];
-        for (l, line) in src.chunks_exact(len).enumerate() {
-            for i in 0..len {
-                let mut acc = 0.0;
-                for (j, g) in kernel.iter().enumerate() {
-                    acc += g * line[(i + j).saturating_sub(w).min(len - 1)];
-                }
-                dst[i * lines + l] = acc;
-            }
-        }
-        dst
-    };
-    let t = pass(src, m, n);
-    pass(&t, n, m)
+/// `imsmooth` of an M × N column-major image by σ.
+fn smooth(src: &[f64], m: usize, n: usize, sigma: f64, s: &mut Smoothing) -> Vec<f64> {
+    s.level.clear();
+    s.level.extend_from_slice(src);
+    s.imsmooth(m, n, &imsmooth_kernel(sigma));
+    s.level.clone()
 }

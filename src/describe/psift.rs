@@ -20,8 +20,6 @@ const SPATIAL_BINS: i32 = 8;
 const ORIENT_BINS: i32 = 8;
 const DIM: usize = (SPATIAL_BINS * SPATIAL_BINS * ORIENT_BINS) as usize;
 const SIDE: usize = PATCH_SIZE;
-/// The largest smoothing radius ⌈4σ⌉ of the scale space up to level 7 (σ ≤ √0.75).
-const MAX_RADIUS: usize = 4;
 
 /// `psift`, 512-d: PSIFT (pore-scale SIFT; D. Li, H. Zhou, K.-M. Lam, "High-resolution face
 /// verification using pore-scale facial features", IEEE TIP 2015) as the PorePatch paper's code
@@ -68,8 +66,9 @@ impl PsiftDescriptor {
     }
 
     /// Describes one patch into `out` (512 values).
-    fn describe_one(&self, patch: &[u8], out: &mut [f32], level: &mut Vec<f64>) {
-        smooth_to_keypoint_level(patch, &self.kernels, level);
+    fn describe_one(&self, patch: &[u8], out: &mut [f32], smoothing: &mut Smoothing) {
+        smooth_to_keypoint_level(patch, &self.kernels, smoothing);
+        let level = &smoothing.level;
         out.fill(0.0);
         let interior = SIDE - 2;
         for x in 1..=interior {
@@ -106,12 +105,12 @@ impl Descriptor for PsiftDescriptor {
 
     fn describe(&self, patches: &[u8], out: &mut [f32]) -> Result<()> {
         check_buffers("psift", DIM, patches, out)?;
-        let mut level = Vec::with_capacity(SIDE * SIDE);
+        let mut smoothing = Smoothing::default();
         for (patch, o) in patches
             .chunks_exact(PATCH_BYTES)
             .zip(out.chunks_exact_mut(DIM))
         {
-            self.describe_one(patch, o, &mut level);
+            self.describe_one(patch, o, &mut smoothing);
         }
         Ok(())
     }
@@ -146,7 +145,6 @@ fn scale_space_kernels() -> Vec<Vec<f64>> {
     std::iter::once(first)
         .chain((0..=KEYPOINT_LEVEL).map(|level| k.powf(f64::from(level)) * dsigma0))
         .map(imsmooth_kernel)
-        .inspect(|taps| debug_assert!(taps.len() <= 2 * MAX_RADIUS + 1))
         .collect()
 }
 
@@ -157,46 +155,85 @@ pub(crate) fn sigma0() -> f64 {
 }
 
 /// The patch as the code sees it (u8 / 255 rounded to single precision by `im2single`, then
-/// divided by 255 again in `func_dog`), smoothed by each kernel in turn into `level`, which is
-/// stored column-major (`level[x·64 + y]`) as MATLAB holds it.
-fn smooth_to_keypoint_level(patch: &[u8], kernels: &[Vec<f64>], level: &mut Vec<f64>) {
-    level.clear();
-    level.extend((0..SIDE * SIDE).map(|i| {
+/// divided by 255 again in `func_dog`), smoothed by each kernel in turn into `s.level`, which
+/// is stored column-major (`level[x·64 + y]`) as MATLAB holds it.
+fn smooth_to_keypoint_level(patch: &[u8], kernels: &[Vec<f64>], s: &mut Smoothing) {
+    s.level.clear();
+    s.level.extend((0..SIDE * SIDE).map(|i| {
         let (x, y) = (i / SIDE, i % SIDE);
         f64::from((f64::from(patch[y * SIDE + x]) / 255.0) as f32) / 255.0
     }));
-    let mut tmp = vec![0f64; SIDE * SIDE];
     for kernel in kernels {
-        if kernel.is_empty() {
-            continue;
-        }
-        // `imsmooth`: each pass filters along the contiguous axis and writes the transpose, so
-        // the columns (along y) are filtered first, then the rows.
-        convolve_transposed(level, &mut tmp, kernel);
-        convolve_transposed(&tmp, level, kernel);
+        s.imsmooth(SIDE, SIDE, kernel);
     }
 }
 
-/// One pass of `imsmooth`'s `econvolve`: each line of `src` (64 contiguous values) filtered,
-/// `Σ_j kernel[j] · line[clamp(i + j − W)]` with edges replicated and taps summed from the
-/// lowest offset up, written as a column of `dst` (the transpose). The 64 sums of a line are
-/// accumulated side by side, tap after tap: each in the code's order, and vectorizable.
-fn convolve_transposed(src: &[f64], dst: &mut [f64], kernel: &[f64]) {
+/// Buffers of [`Smoothing::imsmooth`], kept between calls so that smoothing allocates nothing
+/// once they have grown.
+#[derive(Default)]
+pub(crate) struct Smoothing {
+    /// The image, column-major (M rows: `level[x·M + y]`); smoothed in place.
+    pub(crate) level: Vec<f64>,
+    tmp: Vec<f64>,
+    padded: Vec<f64>,
+    acc: Vec<f64>,
+}
+
+impl Smoothing {
+    /// `imsmooth` of the M × N column-major image in `level` by `kernel` (none: unchanged):
+    /// along the columns, then the rows.
+    pub(crate) fn imsmooth(&mut self, m: usize, n: usize, kernel: &[f64]) {
+        if kernel.is_empty() {
+            return;
+        }
+        self.tmp.resize(m * n, 0.0);
+        self.pass(m, kernel, true);
+        self.pass(n, kernel, false);
+    }
+
+    /// One pass of `imsmooth`'s `econvolve`: each line of `len` contiguous values filtered,
+    /// `Σ_j kernel[j] · line[clamp(i + j − W)]` with edges replicated and taps summed from the
+    /// lowest offset up, written transposed (`level` → `tmp` when `forward`, else back). The
+    /// sums of a line are accumulated side by side, tap after tap: each in the code's order,
+    /// and vectorizable.
+    fn pass(&mut self, len: usize, kernel: &[f64], forward: bool) {
+        let (src, dst) = if forward {
+            (&self.level, &mut self.tmp)
+        } else {
+            (&self.tmp, &mut self.level)
+        };
+        let w = kernel.len() / 2;
+        self.padded.resize(len + 2 * w, 0.0);
+        self.acc.resize(len, 0.0);
+        econvolve(src, dst, len, kernel, &mut self.padded, &mut self.acc);
+    }
+}
+
+/// The lines of `src` (each `len` values) filtered into the columns of `dst`; `padded` and
+/// `acc` are `len + 2W` and `len` long. (A free function: the slices do not alias, so the tap
+/// loop vectorizes.)
+fn econvolve(
+    src: &[f64],
+    dst: &mut [f64],
+    len: usize,
+    kernel: &[f64],
+    padded: &mut [f64],
+    acc: &mut [f64],
+) {
     let w = kernel.len() / 2;
-    let mut padded = [0f64; SIDE + 2 * MAX_RADIUS];
-    let mut acc = [0f64; SIDE];
-    for (l, line) in src.chunks_exact(SIDE).enumerate() {
-        for (k, p) in padded[..SIDE + 2 * w].iter_mut().enumerate() {
-            *p = line[k.saturating_sub(w).min(SIDE - 1)];
+    let lines = src.len() / len;
+    for (l, line) in src.chunks_exact(len).enumerate() {
+        for (k, p) in padded.iter_mut().enumerate() {
+            *p = line[k.saturating_sub(w).min(len - 1)];
         }
         acc.fill(0.0);
         for (j, g) in kernel.iter().enumerate() {
-            for (a, v) in acc.iter_mut().zip(&padded[j..j + SIDE]) {
+            for (a, v) in acc.iter_mut().zip(&padded[j..j + len]) {
                 *a += g * v;
             }
         }
         for (i, a) in acc.iter().enumerate() {
-            dst[i * SIDE + l] = *a;
+            dst[i * lines + l] = *a;
         }
     }
 }
