@@ -40,7 +40,7 @@ pub fn remove_dead_temps(dir: &Path, suffix: &str) -> Result<()> {
             .and_then(|n| n.split_once('-'))
             .and_then(|(pid, _)| pid.parse::<u32>().ok());
         // Cleanup, not a step of the command's own: not counted by the failpoints.
-        if pid.is_some_and(process_is_gone) {
+        if pid.is_some_and(process_is_gone) && entry.path().is_file() {
             match fs::remove_file(entry.path()) {
                 // Another process swept it first.
                 Err(e) if !is_not_found(&e) => return Err(Error::io(entry.path(), e)),
