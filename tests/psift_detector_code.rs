@@ -42,3 +42,14 @@ fn the_detector_equals_the_papers_code_on_its_image() {
     }
     eprintln!("largest difference {worst:e}");
 }
+
+#[test]
+fn images_too_small_for_a_maximum_give_none() {
+    for (w, h) in [(0, 0), (0, 5), (1, 1), (2, 2), (3, 2)] {
+        let img = GrayImage::new(w, h, vec![128.0; (w * h) as usize]).unwrap();
+        assert!(
+            detect_psift_as_the_code(&img, 10).keypoints.is_empty(),
+            "{w}×{h}"
+        );
+    }
+}

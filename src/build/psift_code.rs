@@ -20,10 +20,9 @@
 //! single precision); bringing the builder onto this one is the next step of issue 29.
 
 use super::image::GrayImage;
-use crate::describe::psift::{imsmooth_kernel, sigma0, Smoothing};
+use crate::describe::psift::{imsmooth_kernel, level_sigmas, sigma0, Smoothing, LEVELS as S};
 
-/// Levels per octave, octaves, first and last Gaussian level (`func_dog`).
-const S: i32 = 8;
+/// Octaves, first and last Gaussian level (`func_dog`).
 const OCTAVES: usize = 3;
 const SMIN: i32 = -1;
 const SMAX: i32 = S + 1;
@@ -336,56 +335,43 @@ impl Derivatives {
 
 /// `func_dog`'s scale space (`gaussianss_lee`, then `diffss`): the image / 255 in double, level
 /// −1 smoothed from the nominal blur 0.5, each level from the previous, each octave after the
-/// first started from level 7 of the one before, every other pixel.
+/// first started from level 7 of the one before, every other pixel. Only the differences are
+/// kept (and level 7, to start the next octave).
 fn dog_space(img: &GrayImage) -> Vec<DogOctave> {
     let (mut m, mut n) = (img.height as usize, img.width as usize);
+    if m * n == 0 || img.data.len() != m * n {
+        // Nothing to smooth (and no maximum: `siftlocalmax` needs 3 × 3 × 3).
+        return Vec::new();
+    }
+    let kernels: Vec<Vec<f64>> = level_sigmas(SMAX).map(imsmooth_kernel).collect();
+    let mut s = Smoothing::default();
     // Column-major: index x·M + y.
-    let mut base: Vec<f64> = (0..m * n)
+    s.level = (0..m * n)
         .map(|i| f64::from(img.data[(i % m) * n + i / m]) / 255.0)
         .collect();
-    let k = 2f64.powf(1.0 / f64::from(S));
-    let dsigma0 = sigma0() * (1.0 - 1.0 / k.powf(2.0)).sqrt();
-    let first = ((sigma0() * k.powf(f64::from(SMIN))).powf(2.0) - 0.5f64.powf(2.0)).sqrt();
     let mut out = Vec::with_capacity(OCTAVES);
-    let mut buffers = Smoothing::default();
     for o in 0..OCTAVES {
-        let mut levels: Vec<Vec<f64>> = Vec::with_capacity((SMAX - SMIN + 1) as usize);
-        levels.push(if o == 0 {
-            smooth(&base, m, n, first, &mut buffers)
-        } else {
-            base.clone()
-        });
-        for s in SMIN + 1..=SMAX {
-            let sigma = k.powf(f64::from(s)) * dsigma0;
-            let next = smooth(&levels[levels.len() - 1], m, n, sigma, &mut buffers);
-            levels.push(next);
+        if o == 0 {
+            s.imsmooth(m, n, &kernels[0]);
         }
-        let mut data = Vec::with_capacity(m * n * (levels.len() - 1));
-        for pair in levels.windows(2) {
-            data.extend(pair[1].iter().zip(&pair[0]).map(|(a, b)| a - b));
+        let levels = (SMAX - SMIN) as usize;
+        let mut data = Vec::with_capacity(m * n * levels);
+        let mut seed = Vec::new();
+        for (level, kernel) in (SMIN + 1..=SMAX).zip(&kernels[1..]) {
+            let previous = s.level.clone();
+            s.imsmooth(m, n, kernel);
+            data.extend(s.level.iter().zip(&previous).map(|(a, b)| a - b));
+            if level == 7 {
+                seed = s.level.clone();
+            }
         }
-        // halveSize of level 7 (index 7 − smin): every other row and column from the first.
-        let seed = &levels[(7 - SMIN) as usize];
+        out.push(DogOctave { m, n, levels, data });
+        // halveSize of level 7: every other row and column from the first.
         let (hm, hn) = (m.div_ceil(2), n.div_ceil(2));
-        let halved: Vec<f64> = (0..hm * hn)
+        s.level = (0..hm * hn)
             .map(|i| seed[(i / hm) * 2 * m + (i % hm) * 2])
             .collect();
-        out.push(DogOctave {
-            m,
-            n,
-            levels: levels.len() - 1,
-            data,
-        });
-        base = halved;
         (m, n) = (hm, hn);
     }
     out
-}
-
-/// `imsmooth` of an M × N column-major image by σ.
-fn smooth(src: &[f64], m: usize, n: usize, sigma: f64, s: &mut Smoothing) -> Vec<f64> {
-    s.level.clear();
-    s.level.extend_from_slice(src);
-    s.imsmooth(m, n, &imsmooth_kernel(sigma));
-    s.level.clone()
 }

@@ -8,7 +8,7 @@ use crate::error::Result;
 use crate::format::{PATCH_BYTES, PATCH_SIZE};
 
 /// Levels per octave (`func_dog`'s `S`).
-const LEVELS: i32 = 8;
+pub(crate) const LEVELS: i32 = 8;
 /// The scale-space level the keypoint (σ = 2) maps to: octave 0, `s = (log2 2 − 0)·8 − 1 = 7`.
 const KEYPOINT_LEVEL: i32 = 7;
 /// The keypoint, in the code's coordinates: MATLAB's 1-based (31, 31) handed to the C file,
@@ -134,18 +134,21 @@ pub(crate) fn imsmooth_kernel(sigma: f64) -> Vec<f64> {
 }
 
 /// The kernels from the input (nominal blur 0.5) to level −1, then from each level to the next
-/// up to level 7 (`gaussianss_lee` with `func_dog`'s parameters: S = 8, smin = −1, omin = 0,
-/// σ₀ = 1/1.6·1.6·2^(1/8), k = 2^(1/8)).
+/// up to level 7.
 fn scale_space_kernels() -> Vec<Vec<f64>> {
+    level_sigmas(KEYPOINT_LEVEL).map(imsmooth_kernel).collect()
+}
+
+/// `gaussianss_lee`'s smoothing σ with `func_dog`'s parameters (S = 8, smin = −1, omin = 0,
+/// σ₀ = 1/1.6·1.6·2^(1/8), k = 2^(1/8)): first from the input (nominal blur 0.5) to level −1,
+/// then from level s − 1 to level s for s = 0 ..= `last`.
+pub(crate) fn level_sigmas(last: i32) -> impl Iterator<Item = f64> {
     let k = 2f64.powf(1.0 / f64::from(LEVELS));
     let sigma0 = sigma0();
     // MATLAB's `^` is `pow`, also for integer exponents.
     let dsigma0 = sigma0 * (1.0 - 1.0 / k.powf(2.0)).sqrt();
     let first = ((sigma0 * k.powf(-1.0)).powf(2.0) - 0.5f64.powf(2.0)).sqrt();
-    std::iter::once(first)
-        .chain((0..=KEYPOINT_LEVEL).map(|level| k.powf(f64::from(level)) * dsigma0))
-        .map(imsmooth_kernel)
-        .collect()
+    std::iter::once(first).chain((0..=last).map(move |level| k.powf(f64::from(level)) * dsigma0))
 }
 
 /// `func_dog`'s σ₀, written as it is there (`1/1.6*1.6*2^(1/S)`: the level −1 at 1.6 of
