@@ -19,8 +19,9 @@ struct Tuning {
     concurrency: usize,
     part_bytes: usize,
     /// Credentials may come from the cloud's instance-metadata service (an EC2 instance's role,
-    /// an Azure VM's managed identity, a GCE instance's service account). Off unless asked for, so that a machine without credentials says so at once
-    /// instead of failing on a request to 169.254.169.254.
+    /// an Azure VM's managed identity, a GCE instance's service account). Off unless asked for,
+    /// so that a machine without credentials says so at once instead of failing on a request
+    /// to 169.254.169.254.
     instance_metadata: bool,
 }
 
@@ -145,16 +146,26 @@ fn require_credentials(url: &url::Url, tuning: &Tuning, found: bool, help: &str)
     ))
 }
 
+/// A configuration value that is present and not empty.
+fn is_set(value: Option<String>) -> bool {
+    value.is_some_and(|v| !v.is_empty())
+}
+
+/// A configuration value that reads as true (see [`truthy`]).
+fn is_true(value: Option<String>) -> bool {
+    value.and_then(|v| truthy(&v)) == Some(true)
+}
+
 /// Whether an S3 configuration names a source of credentials other than instance metadata.
 fn s3_credentials(config: impl Fn(object_store::aws::AmazonS3ConfigKey) -> Option<String>) -> bool {
     use object_store::aws::AmazonS3ConfigKey as K;
-    let set = |key| config(key).is_some_and(|v: String| !v.is_empty());
+    let set = |key| is_set(config(key));
     set(K::AccessKeyId)
         || set(K::SecretAccessKey)
         || (set(K::WebIdentityTokenFile) && set(K::RoleArn))
         || set(K::ContainerCredentialsRelativeUri)
         || (set(K::ContainerCredentialsFullUri) && set(K::ContainerAuthorizationTokenFile))
-        || config(K::SkipSignature).and_then(|v| truthy(&v)) == Some(true)
+        || is_true(config(K::SkipSignature))
         || set(K::MetadataEndpoint)
 }
 
@@ -164,8 +175,8 @@ fn azure_credentials(
     config: impl Fn(object_store::azure::AzureConfigKey) -> Option<String>,
 ) -> bool {
     use object_store::azure::AzureConfigKey as K;
-    let set = |key| config(key).is_some_and(|v: String| !v.is_empty());
-    let yes = |key| config(key).and_then(|v: String| truthy(&v)) == Some(true);
+    let set = |key| is_set(config(key));
+    let yes = |key| is_true(config(key));
     set(K::AccessKey)
         || set(K::SasKey)
         || set(K::Token)
@@ -184,7 +195,7 @@ fn azure_credentials(
 /// file exists (object_store reads it from `$HOME` by itself).
 fn gcs_credentials(config: impl Fn(object_store::gcp::GoogleConfigKey) -> Option<String>) -> bool {
     use object_store::gcp::GoogleConfigKey as K;
-    let set = |key| config(key).is_some_and(|v: String| !v.is_empty());
+    let set = |key| is_set(config(key));
     let adc = std::env::var_os("HOME").is_some_and(|home| {
         std::path::Path::new(&home)
             .join(".config/gcloud/application_default_credentials.json")
@@ -194,7 +205,7 @@ fn gcs_credentials(config: impl Fn(object_store::gcp::GoogleConfigKey) -> Option
         || set(K::ServiceAccountKey)
         || set(K::ApplicationCredentials)
         || set(K::BearerToken)
-        || config(K::SkipSignature).and_then(|v| truthy(&v)) == Some(true)
+        || is_true(config(K::SkipSignature))
         || adc
 }
 
