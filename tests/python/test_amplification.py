@@ -141,10 +141,11 @@ def limited():
     resource.setrlimit(resource.RLIMIT_AS, (LIMIT, LIMIT))
 
 
-def run_limited(argv, cwd):
-    """Runs `argv` under the address-space limit; (exit code, output, peak RSS in MiB)."""
+def run_limited(argv, cwd, extra_env=None):
+    """Runs `argv` under the address-space limit, with `extra_env` added to the environment;
+    (exit code, output, peak RSS in MiB)."""
     with tempfile.TemporaryFile() as err:
-        env = dict(os.environ, RAYON_NUM_THREADS="2")
+        env = dict(os.environ, RAYON_NUM_THREADS="2", **(extra_env or {}))
         # stdout too: `verify` reports its problems there.
         proc = subprocess.Popen(argv, stdout=err, stderr=err, preexec_fn=limited, cwd=cwd, env=env)
         _, status, usage = os.wait4(proc.pid, 0)

@@ -5,7 +5,6 @@ and the rule; its peak RSS must stay within that of a benign run of the same com
 the bytes the server sent (SPEC.md §7) and a margin for the allocator. The peak RSS of each case
 is printed (`pytest -s`) for the bad-input catalogue."""
 
-import os
 import threading
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
@@ -22,7 +21,9 @@ PAGE = 1000
 # What RSS may differ by between two runs of one command that the allocator, not the data,
 # explains (thread arenas, the page cache's share of the binary).
 MARGIN_MIB = 24
-SEND_CAP = 64 << 20  # a body "without end" ends here, so a failing reader cannot hang the test
+# The most a reader may be sent before it refuses: the endless listing sends ~11 MiB by the time
+# the reader stops at its key limit.
+SEND_CAP = 64 << 20
 
 
 class Lies:
@@ -169,17 +170,7 @@ def run_reader(httpd, args, tmp: Path):
     url = f"s3://{BUCKET}/{PREFIX}"
     argv = [BIN, *[url if a == "URL" else a for a in args]]
     tmp.mkdir(parents=True, exist_ok=True)
-    env = env_for(httpd, tmp / "cache")
-    saved = {k: os.environ.get(k) for k in env}
-    os.environ.update(env)
-    try:
-        return run_limited(argv, tmp)
-    finally:
-        for k, v in saved.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
+    return run_limited(argv, tmp, env_for(httpd, tmp / "cache"))
 
 
 def reset(lies):
